@@ -1,0 +1,412 @@
+"""Scenario YAML: parsed once, validated, turned into frozen dataclasses.
+
+Every problem raises :class:`~bench.errors.ConfigError` with one line that names the
+file and the dotted key (``paper-b.yaml: string.sections[1].length_m: must be …``).
+The schema is DESIGN.md §5; unknown keys are errors, so a misspelt or wrongly-unitted key
+(``length_ft``) never passes silently.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import types
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from bench.errors import ConfigError, UnknownNameError
+from bench.schema import parse_params
+from controllers.reference import ReferenceSchedule, ReferenceStep
+from drivers.impairments import LinkImpairments, PathImpairment
+from plant_emulator.params import FrictionParams, NormalForceProfile, Section, StringParams
+from plant_emulator.survey import read_survey, soft_string_normal_force
+
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+
+
+def rpm_to_rad_s(rpm: float) -> float:
+    """Convert rev/min to rad/s."""
+    return rpm / RPM_PER_RAD_S
+
+
+def rad_s_to_rpm(rad_s: float) -> float:
+    """Convert rad/s to rev/min."""
+    return rad_s * RPM_PER_RAD_S
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario (SI units inside; the YAML speaks rpm for the reference)."""
+
+    name: str
+    source: str
+    description: str
+    string: StringParams
+    grid_cells: int
+    reference: ReferenceSchedule
+    duration_s: float
+    torque_limit_nm: float
+    control_period_s: float
+    controller_name: str
+    controller_params: Mapping[str, Any]
+    link: LinkImpairments
+    seed: int
+    #: The resolved document (after ``--set``), as recorded in logs.
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+    survey_path: Path | None = None
+
+    def with_controller(self, name: str, params: Mapping[str, Any] | None = None) -> Scenario:
+        """The same scenario driven by another controller (its parameters validated)."""
+        doc = copy.deepcopy(dict(self.document))
+        block = {"name": name, **(params or {})}
+        doc["controller"] = block
+        return build_scenario(doc, self.source)
+
+
+def builtin_names() -> list[str]:
+    """Names of the scenarios shipped as package data."""
+    folder = resources.files("bench.scenarios")
+    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def resolve_scenario_path(name_or_path: str) -> tuple[str, Path]:
+    """A built-in name or a path to a YAML file → (label, path)."""
+    candidate = Path(name_or_path)
+    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
+        if not candidate.is_file():
+            raise ConfigError(f"{name_or_path}: no such scenario file")
+        return candidate.name, candidate
+    if name_or_path not in builtin_names():
+        raise UnknownNameError("scenario", name_or_path, builtin_names())
+    path = Path(str(resources.files("bench.scenarios") / f"{name_or_path}.yaml"))
+    return f"{name_or_path}.yaml", path
+
+
+def load_document(path: Path, label: str | None = None) -> dict[str, Any]:
+    """Read a YAML mapping; a syntax error names the file and line."""
+    label = label or str(path)
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise ConfigError(f"{label}: cannot read: {err.strerror}") from err
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"{label}:{where}: invalid YAML: {problem}") from err
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{label}: a scenario must be a YAML mapping")
+    return doc
+
+
+def load_scenario(name_or_path: str, overrides: Sequence[str] = ()) -> Scenario:
+    """Load, override (``key.path=value``) and validate a scenario."""
+    label, path = resolve_scenario_path(name_or_path)
+    doc = load_document(path, label)
+    for item in overrides:
+        apply_override(doc, item, label)
+    return build_scenario(doc, str(path), label=label)
+
+
+def apply_override(doc: dict[str, Any], item: str, label: str = "--set") -> None:
+    """Apply one ``dotted.path=value`` override in place (value parsed as YAML).
+
+    List elements are addressed by index: ``string.sections.1.length_m=130`` or
+    ``string.sections[1].length_m=130``.
+    """
+    key, sep, raw = item.partition("=")
+    if not sep or not key:
+        raise ConfigError(f"--set {item!r}: expected key.path=value")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    parts = key.replace("[", ".").replace("]", "").split(".")
+    node: Any = doc
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        here = ".".join(parts[: depth + 1])
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ConfigError(f"--set {key}: {here} is not an index of a list of {len(node)}")
+            if last:
+                node[int(part)] = value
+            else:
+                node = node[int(part)]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = value
+            else:
+                if node.get(part) is None:
+                    node[part] = {}
+                node = node[part]
+        else:
+            raise ConfigError(f"--set {key}: {'.'.join(parts[:depth])} is not a mapping in {label}")
+
+
+class _Reader:
+    """Walks a mapping, tracking the dotted key and which keys were used."""
+
+    def __init__(self, data: Any, label: str, key: str = "") -> None:
+        self.label = label
+        self.key = key
+        if not isinstance(data, dict):
+            raise self.error(f"expected a mapping, got {type(data).__name__}")
+        self.data = data
+        self.used: set[str] = set()
+
+    def error(self, message: str, key: str | None = None) -> ConfigError:
+        where = key if key is not None else self.key
+        return ConfigError(f"{self.label}: {where or '<top>'}: {message}")
+
+    def path(self, name: str) -> str:
+        return f"{self.key}.{name}" if self.key else name
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = ...) -> Any:
+        self.used.add(name)
+        if name not in self.data:
+            if default is ...:
+                raise self.error("missing required key", self.path(name))
+            return default
+        return self.data[name]
+
+    def number(
+        self, name: str, default: Any = ..., *, positive: bool = False, non_negative: bool = False
+    ) -> float:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.error(f"expected a number, got {value!r}", self.path(name))
+        if not math.isfinite(value):
+            raise self.error(f"must be finite, got {value!r}", self.path(name))
+        if positive and value <= 0:
+            raise self.error(f"must be > 0, got {value!r}", self.path(name))
+        if non_negative and value < 0:
+            raise self.error(f"must be >= 0, got {value!r}", self.path(name))
+        return float(value)
+
+    def integer(self, name: str, default: Any = ..., *, minimum: int | None = None) -> int:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(f"expected an integer, got {value!r}", self.path(name))
+        if minimum is not None and value < minimum:
+            raise self.error(f"must be >= {minimum}, got {value!r}", self.path(name))
+        return value
+
+    def text(self, name: str, default: Any = ...) -> str:
+        value = self.raw(name, default)
+        if not isinstance(value, str):
+            raise self.error(f"expected a string, got {value!r}", self.path(name))
+        return value
+
+    def child(self, name: str, default: Any = ...) -> _Reader:
+        return _Reader(self.raw(name, default), self.label, self.path(name))
+
+    def items(self, name: str) -> list[tuple[str, Any]]:
+        value = self.raw(name)
+        if not isinstance(value, list) or not value:
+            raise self.error("expected a non-empty list", self.path(name))
+        return [(f"{self.path(name)}[{i}]", v) for i, v in enumerate(value)]
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            valid = ", ".join(sorted(self.used))
+            raise self.error(f"unknown key; valid here: {valid}", self.path(unknown[0]))
+
+
+def _section(data: Any, label: str, key: str) -> Section:
+    r = _Reader(data, label, key)
+    values = {
+        name: r.number(name, positive=True)
+        for name in ("length_m", "area_m2", "polar_moment_m4", "shear_modulus_pa", "density_kg_m3")
+    }
+    outer = r.number("outer_radius_m", None, positive=True) if r.has("outer_radius_m") else None
+    r.finish()
+    try:
+        return Section(**values, outer_radius_m=outer)
+    except ConfigError as err:
+        raise r.error(str(err)) from err
+
+
+def _friction(
+    r: _Reader, sections: tuple[Section, ...], base_dir: Path
+) -> tuple[FrictionParams, Path | None]:
+    mu_s = r.number("mu_static", non_negative=True)
+    mu_k = r.number("mu_kinetic", non_negative=True)
+    omega_c = r.number("omega_c_rad_s", non_negative=True)
+    if mu_k > mu_s:
+        raise r.error(
+            f"mu_kinetic={mu_k} exceeds mu_static={mu_s}: non-physical", r.path("mu_kinetic")
+        )
+    survey_path = None
+    if r.has("survey") == r.has("normal_force_n_per_m"):
+        raise r.error("give exactly one of survey or normal_force_n_per_m")
+    if r.has("survey"):
+        name = r.text("survey")
+        mud = r.number("mud_density_kg_m3", 1000.0, non_negative=True)
+        survey_path = _find_data_file(name, base_dir)
+        if survey_path is None:
+            raise r.error(
+                f"survey file {name!r} not found next to the scenario or in the package data",
+                r.path("survey"),
+            )
+        stations = read_survey(survey_path)
+        profile = soft_string_normal_force(stations, sections, mud, source=survey_path.name)
+    else:
+        points = r.raw("normal_force_n_per_m")
+        key = r.path("normal_force_n_per_m")
+        if (
+            not isinstance(points, list)
+            or not points
+            or not all(isinstance(p, list) and len(p) == 2 for p in points)
+        ):
+            raise r.error("expected a list of [md_m, N/m] pairs", key)
+        try:
+            profile = NormalForceProfile(
+                tuple(float(p[0]) for p in points), tuple(float(p[1]) for p in points)
+            )
+        except (TypeError, ValueError) as err:
+            raise r.error(str(err), key) from err
+    r.finish()
+    return FrictionParams(mu_s, mu_k, omega_c, profile), survey_path
+
+
+def _find_data_file(name: str, base_dir: Path) -> Path | None:
+    direct = (base_dir / name).resolve()
+    if direct.is_file():
+        return direct
+    packaged = Path(str(resources.files("plant_emulator.data") / name))
+    return packaged if packaged.is_file() else None
+
+
+def _impairment(r: _Reader | None, label: str, key: str) -> PathImpairment:
+    if r is None:
+        return PathImpairment()
+    values = {
+        name: r.number(name, 0.0, non_negative=True)
+        for name in (
+            "latency_s",
+            "jitter_s",
+            "drop_probability",
+            "torque_lsb_nm",
+            "speed_lsb_rad_s",
+        )
+    }
+    r.finish()
+    try:
+        return PathImpairment(**values)
+    except ConfigError as err:
+        raise ConfigError(f"{label}: {key}: {err}") from err
+
+
+def build_scenario(doc: Mapping[str, Any], source: str, label: str | None = None) -> Scenario:
+    """Validate a scenario document (already overridden) into a :class:`Scenario`."""
+    label = label or Path(source).name
+    doc = copy.deepcopy(dict(doc))
+    top = _Reader(doc, label)
+    name = top.text("name")
+    description = top.text("description", "")
+
+    s = top.child("string")
+    sections = tuple(_section(v, label, k) for k, v in s.items("sections"))
+    td_inertia = s.number("top_drive_inertia_kgm2", positive=True)
+    bha_inertia = s.number("bha_inertia_kgm2", positive=True)
+    damping = s.number("damping_per_s", 0.0, non_negative=True)
+    s.finish()
+
+    friction = None
+    survey_path = None
+    if top.has("friction") and top.raw("friction") is not None:
+        friction, survey_path = _friction(top.child("friction"), sections, Path(source).parent)
+    else:
+        top.raw("friction", None)
+
+    string = StringParams(sections, td_inertia, bha_inertia, damping, friction)
+
+    grid = top.child("grid", {})
+    cells = grid.integer("cells", 500, minimum=1)
+    grid.finish()
+
+    steps = []
+    for key, item in top.items("reference"):
+        step = _Reader(item, label, key)
+        steps.append(
+            ReferenceStep(
+                at_s=step.number("at_s", non_negative=True),
+                to_rad_s=rpm_to_rad_s(step.number("to_rpm")),
+                ramp_s=step.number("ramp_s", non_negative=True),
+            )
+        )
+        step.finish()
+        if len(steps) > 1 and steps[-1].at_s < steps[-2].at_s:
+            raise top.error("steps must be in time order", f"{key}.at_s")
+    reference = ReferenceSchedule(steps)
+
+    duration = top.number("duration_s", positive=True)
+    period = top.number("control_period_s", 0.01, positive=True)
+    if period > duration:
+        raise top.error(f"exceeds duration_s={duration}", "control_period_s")
+    seed = top.integer("seed", 0, minimum=0)
+
+    actuator = top.child("actuator")
+    limit = actuator.number("torque_limit_nm", positive=True)
+    actuator.finish()
+
+    ctrl = top.child("controller")
+    controller_name = ctrl.text("name")
+    controller_params = {k: v for k, v in ctrl.data.items() if k != "name"}
+    ctrl.used.update(controller_params)
+    _validate_controller(controller_name, controller_params, label)
+
+    link_doc = top.child("link", {})
+    command = _impairment(
+        link_doc.child("command") if link_doc.has("command") else None, label, "link.command"
+    )
+    measurement = _impairment(
+        link_doc.child("measurement") if link_doc.has("measurement") else None,
+        label,
+        "link.measurement",
+    )
+    link_seed = link_doc.integer("seed", seed, minimum=0)
+    link_doc.finish()
+    top.finish()
+
+    return Scenario(
+        name=name,
+        source=str(source),
+        description=description,
+        string=string,
+        grid_cells=cells,
+        reference=reference,
+        duration_s=duration,
+        torque_limit_nm=limit,
+        control_period_s=period,
+        controller_name=controller_name,
+        controller_params=types.MappingProxyType(controller_params),
+        link=LinkImpairments(command, measurement, link_seed),
+        seed=seed,
+        document=types.MappingProxyType(doc),
+        survey_path=survey_path,
+    )
+
+
+def _validate_controller(name: str, params: Mapping[str, Any], label: str) -> None:
+    import controllers
+
+    try:
+        cls = controllers.controller_class(name)
+        parse_params(cls.Params, params, "controller")
+    except UnknownNameError as err:
+        raise ConfigError(f"{label}: controller.name: {err}") from err
+    except ConfigError as err:
+        raise ConfigError(f"{label}: {err}") from err

@@ -1,0 +1,1 @@
+"""Package data: built-in scenarios (``paper-a``, ``paper-b``, ``paper-c``)."""
