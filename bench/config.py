@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import types
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -87,6 +88,29 @@ def resolve_scenario_path(name_or_path: str) -> tuple[str, Path]:
     return f"{name_or_path}.yaml", path
 
 
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that reads ``6.1e10`` as a number (YAML 1.2), not as a string."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str) -> Any:
+    """Parse YAML text with the bench's loader (numbers as in YAML 1.2)."""
+    return yaml.load(text, Loader=_Loader)
+
+
 def load_document(path: Path, label: str | None = None) -> dict[str, Any]:
     """Read a YAML mapping; a syntax error names the file and line."""
     label = label or str(path)
@@ -95,7 +119,7 @@ def load_document(path: Path, label: str | None = None) -> dict[str, Any]:
     except OSError as err:
         raise ConfigError(f"{label}: cannot read: {err.strerror}") from err
     try:
-        doc = yaml.safe_load(text)
+        doc = parse_yaml(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""
@@ -125,7 +149,7 @@ def apply_override(doc: dict[str, Any], item: str, label: str = "--set") -> None
     if not sep or not key:
         raise ConfigError(f"--set {item!r}: expected key.path=value")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        value = parse_yaml(raw) if raw.strip() else None
     except yaml.YAMLError:
         value = raw
     parts = key.replace("[", ".").replace("]", "").split(".")

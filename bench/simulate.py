@@ -1,0 +1,172 @@
+"""Closed loop in one process, no bus: the plant and a controller stepped side by side.
+
+This is the reference the HIL run (``drillbench run``) must reproduce in lockstep.
+Row k of the result is control step k: the measurement at ``t_k = k·period``, the
+reference at ``t_k``, and the motor torque the plant applied over ``[t_k, t_k+1)``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import controllers
+from bench.config import Scenario
+from controllers.base import TRUTH, ControlContext, Controller, Measurement
+from plant_emulator.model import DrillStringPlant, PlantOutput
+
+#: Columns every CSV has (DESIGN.md §5), then the extras we always write.
+CSV_COLUMNS = ("t_s", "omega_ref_rpm", "omega_td_rpm", "omega_dh_rpm", "tau_td_nm", "tau_motor_nm")
+EXTRA_COLUMNS = ("disturbance_nm", "stuck_fraction")
+_RPM = 60.0 / (2.0 * math.pi)
+
+
+@dataclass
+class RunResult:
+    """Per-step signals of a closed-loop run (SI units; see :meth:`rows` for the CSV)."""
+
+    scenario: str
+    controller: str
+    period_s: float
+    t_s: np.ndarray
+    omega_ref_rad_s: np.ndarray
+    omega_td_rad_s: np.ndarray
+    omega_dh_rad_s: np.ndarray
+    tau_td_nm: np.ndarray
+    tau_motor_nm: np.ndarray
+    disturbance_nm: np.ndarray
+    stuck_fraction: np.ndarray
+    compute_ns: np.ndarray
+    internals: dict[str, np.ndarray] = field(default_factory=dict)
+    completed: bool = True
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def rows(self) -> list[tuple[float, ...]]:
+        """CSV rows with the columns ``CSV_COLUMNS + EXTRA_COLUMNS`` (speeds in rpm)."""
+        return list(
+            zip(
+                self.t_s,
+                self.omega_ref_rad_s * _RPM,
+                self.omega_td_rad_s * _RPM,
+                self.omega_dh_rad_s * _RPM,
+                self.tau_td_nm,
+                self.tau_motor_nm,
+                self.disturbance_nm,
+                self.stuck_fraction,
+                strict=True,
+            )
+        )
+
+
+def build_plant(scenario: Scenario) -> DrillStringPlant:
+    """The plant of a scenario, at rest."""
+    return DrillStringPlant(scenario.string, scenario.control_period_s, scenario.grid_cells)
+
+
+def build_context(scenario: Scenario) -> ControlContext:
+    """What a controller of this scenario is designed with."""
+    return ControlContext(
+        string=scenario.string,
+        reference=scenario.reference,
+        torque_limit_nm=scenario.torque_limit_nm,
+        period_s=scenario.control_period_s,
+        seed=scenario.seed,
+    )
+
+
+def build_controller(scenario: Scenario) -> Controller:
+    """The scenario's controller with its validated parameters."""
+    return controllers.create(
+        scenario.controller_name, scenario.controller_params, build_context(scenario)
+    )
+
+
+def measurement_from(output: PlantOutput, truth: bool) -> Measurement:
+    """What a controller sees of a plant output; the truth fields only if ``truth``."""
+    if truth:
+        return Measurement(
+            output.omega_td_rad_s,
+            output.tau_td_nm,
+            output.tau_motor_nm,
+            output.omega_dh_rad_s,
+            output.disturbance_nm,
+        )
+    return Measurement(output.omega_td_rad_s, output.tau_td_nm, output.tau_motor_nm)
+
+
+Progress = Callable[[int, int, PlantOutput], None]
+
+
+def simulate(
+    scenario: Scenario,
+    duration_s: float | None = None,
+    progress: Progress | None = None,
+    progress_every: int = 50,
+) -> RunResult:
+    """Run the scenario's closed loop for ``duration_s`` (default: the scenario's).
+
+    A ``KeyboardInterrupt`` stops the loop; the steps done so far are returned with
+    ``completed=False`` (so the caller can still write them).
+    """
+    plant = build_plant(scenario)
+    ctrl = build_controller(scenario)
+    period = scenario.control_period_s
+    duration = scenario.duration_s if duration_s is None else duration_s
+    steps = max(1, round(duration / period))
+    truth = bool(ctrl.requires & (TRUTH - controllers.SURFACE))
+    cols = np.full((8, steps), np.nan)
+    compute = np.zeros(steps, dtype=np.int64)
+    internals: dict[str, np.ndarray] = {}
+    out = plant.output()
+    k = 0
+    completed = True
+    try:
+        for k in range(steps):
+            t = k * period
+            meas = measurement_from(out, truth)
+            t0 = time.perf_counter_ns()
+            u = ctrl.step(meas, t)
+            compute[k] = time.perf_counter_ns() - t0
+            for name, value in ctrl.internals().items():
+                if name not in internals:
+                    internals[name] = np.full(steps, np.nan)
+                internals[name][k] = value
+            cols[:, k] = (
+                t,
+                scenario.reference.value(t),
+                out.omega_td_rad_s,
+                out.omega_dh_rad_s,
+                out.tau_td_nm,
+                u,
+                out.disturbance_nm,
+                out.stuck_fraction,
+            )
+            out = plant.step(u, period)
+            if progress is not None and (k % progress_every == 0 or k == steps - 1):
+                progress(k + 1, steps, out)
+        k = steps
+    except KeyboardInterrupt:
+        completed = False
+    n = k
+    return RunResult(
+        scenario=scenario.name,
+        controller=scenario.controller_name,
+        period_s=period,
+        t_s=cols[0, :n],
+        omega_ref_rad_s=cols[1, :n],
+        omega_td_rad_s=cols[2, :n],
+        omega_dh_rad_s=cols[3, :n],
+        tau_td_nm=cols[4, :n],
+        tau_motor_nm=cols[5, :n],
+        disturbance_nm=cols[6, :n],
+        stuck_fraction=cols[7, :n],
+        compute_ns=compute[:n],
+        internals={name: v[:n] for name, v in internals.items()},
+        completed=completed,
+    )

@@ -1,0 +1,391 @@
+"""The drillstring plant: multi-section torsional waves with distributed Coulomb friction.
+
+Model (DESIGN.md §3, paper eqs 2-28 with the typos corrected).  Per section, Riemann
+invariants ``alpha = omega + tau/zeta`` (travels down at c) and ``beta = omega − tau/zeta``
+(travels up) obey ``alpha_t + c alpha_x = −S``, ``beta_t − c beta_x = −S`` with the
+source ``S = k_t·omega + F/(J·rho)``; ``omega = (alpha + beta)/2``, ``tau = zeta(alpha − beta)/2``.
+
+Numerics
+--------
+* **Exact transport.**  Every section's cell length is ``c_i·dt``, so one time step moves
+  each invariant exactly one cell (CFL = 1): no numerical diffusion, wave arrival times
+  exact to the step.  The step is ``dt = control_period / m`` with the integer ``m``
+  that brings the total cell count closest to ``grid.cells``; each section then gets
+  ``n_i = max(1, round(t_i/dt))`` cells, i.e. **its length is rounded to a whole number
+  of cells** (error at most half a cell, ``c_i·dt/2``; :attr:`Grid.effective_lengths_m`
+  reports the lengths simulated).  A control period is always a whole number of steps.
+* **Boundaries.**  Top drive ``I_TD ω̇ = u − zeta_1(ω − beta(0))`` and lumped BHA
+  ``I_BHA ω̇ = zeta_N(alpha(L) − ω)`` are integrated with the trapezoidal rule, and the
+  reflected invariant uses the same mid-step speed (``alpha(0) = 2ω_mid − beta(0)``).
+  With that pairing the discrete energy is conserved exactly when u = 0 and there is no
+  friction or damping (tests/plant check it).  Junctions transmit and reflect with the
+  coefficients of DESIGN.md §3, which conserve power exactly.
+* **Sources** (operator splitting, after transport): viscous damping decays each cell's
+  speed by ``exp(−k_t dt)``; then the side-force friction is a projection per cell.
+  With ``ω*`` the cell speed after transport and damping, ``Δ_s = dt·r_o·μ_s·F_N/(J·rho)``
+  and ``Δ_k`` likewise with μ_k: if ``|ω*| <= ω_c`` the static inclusion holds the cell
+  (``ω = 0`` exactly when ``|ω*| <= Δ_s``, else it slows by ``Δ_s``); otherwise kinetic
+  friction slows it by ``Δ_k``.  Friction changes speed only, never torque.  A stuck cell
+  is exactly still: the string cannot creep.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bench.errors import ConfigError, InputError, SimulationError
+from plant_emulator.params import StringParams
+
+_NS_PER_S = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Space-time discretisation of a string (see the module docstring for the rule)."""
+
+    dt_s: float
+    substeps_per_period: int
+    cells: tuple[int, ...]
+    effective_lengths_m: tuple[float, ...]
+
+    @property
+    def total_cells(self) -> int:
+        """Number of cells along the whole string."""
+        return sum(self.cells)
+
+
+def make_grid(string: StringParams, period_s: float, cells: int = 500) -> Grid:
+    """Choose the time step and cells per section for a control period.
+
+    Parameters
+    ----------
+    string : StringParams
+        The string to discretise.
+    period_s : float
+        Control period, s; the time step divides it exactly.
+    cells : int
+        Wanted total number of cells (the result is the closest the rule allows).
+    """
+    if not (math.isfinite(period_s) and period_s > 0):
+        raise ConfigError(f"control period must be > 0, got {period_s!r}")
+    if cells < 1:
+        raise ConfigError(f"grid.cells must be >= 1, got {cells!r}")
+    times = string.transport_times_s
+
+    def counts(m: int) -> tuple[int, ...]:
+        dt = period_s / m
+        return tuple(max(1, round(t / dt)) for t in times)
+
+    guess = max(1, round(cells * period_s / sum(times)))
+    candidates = [m for m in (guess - 1, guess, guess + 1) if m >= 1]
+    m = min(candidates, key=lambda k: (abs(sum(counts(k)) - cells), k))
+    dt = period_s / m
+    n = counts(m)
+    lengths = tuple(k * s.wave_speed_m_s * dt for k, s in zip(n, string.sections, strict=True))
+    return Grid(dt_s=dt, substeps_per_period=m, cells=n, effective_lengths_m=lengths)
+
+
+@dataclass(frozen=True, slots=True)
+class PlantOutput:
+    """What the plant shows after a step (SI units).
+
+    Parameters
+    ----------
+    t_s : float
+        Simulation time at the end of the step, s.
+    omega_td_rad_s : float
+        Top-drive speed, rad/s.
+    tau_td_nm : float
+        Pipe torque at the top of the string (mid-step value of the last time step), N·m.
+    omega_dh_rad_s : float
+        Downhole (BHA) speed, rad/s.
+    tau_motor_nm : float
+        Motor torque applied during the step, N·m.
+    disturbance_nm : float
+        Lumped disturbance d(t): side-force friction plus viscous damping torque
+        integrated along the string during the last time step, N·m.
+    stuck_fraction : float
+        Fraction of the cells held still by static friction.
+    """
+
+    t_s: float
+    omega_td_rad_s: float
+    tau_td_nm: float
+    omega_dh_rad_s: float
+    tau_motor_nm: float
+    disturbance_nm: float
+    stuck_fraction: float
+
+
+@dataclass
+class PlantState:
+    """The plant's complete state: restoring it reproduces the run exactly."""
+
+    alpha: np.ndarray
+    beta: np.ndarray
+    omega_td_rad_s: float
+    omega_dh_rad_s: float
+    substeps: int
+    stuck: np.ndarray
+    tau_td_nm: float = 0.0
+    tau_motor_nm: float = 0.0
+    disturbance_nm: float = 0.0
+
+    def copy(self) -> PlantState:
+        """A deep copy (arrays included)."""
+        return PlantState(
+            self.alpha.copy(),
+            self.beta.copy(),
+            self.omega_td_rad_s,
+            self.omega_dh_rad_s,
+            self.substeps,
+            self.stuck.copy(),
+            self.tau_td_nm,
+            self.tau_motor_nm,
+            self.disturbance_nm,
+        )
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Speed and torque along the string at one instant (cell centres, top to bottom)."""
+
+    x_m: np.ndarray
+    omega_rad_s: np.ndarray
+    tau_nm: np.ndarray
+    stuck: np.ndarray = field(repr=False)
+
+
+class DrillStringPlant:
+    """Virtual top drive and drillstring; a plain steppable object (no bus, no clock).
+
+    Parameters
+    ----------
+    string : StringParams
+        The string, with its friction (or none).
+    period_s : float
+        Control period, s: :meth:`step` advances by multiples of it or of :attr:`dt_s`.
+    cells : int
+        Wanted total number of cells (see :func:`make_grid`).
+    """
+
+    def __init__(self, string: StringParams, period_s: float, cells: int = 500) -> None:
+        self.string = string
+        self.grid = make_grid(string, period_s, cells)
+        self.dt_s = self.grid.dt_s
+        sec = string.sections
+        n = self.grid.cells
+        total = self.grid.total_cells
+        self._starts = np.cumsum((0, *n[:-1]))
+        self._ends = np.cumsum(n) - 1
+        idx = np.repeat(np.arange(len(n)), n)
+        self.zeta_cells = np.array([s.impedance_nms for s in sec])[idx]
+        self.dx_cells = np.array([s.wave_speed_m_s * self.dt_s for s in sec])[idx]
+        edges = np.concatenate([[0.0], np.cumsum(self.dx_cells)])
+        self.x_cells = 0.5 * (edges[:-1] + edges[1:])
+        # rotational inertia of each cell, kg·m²: J·rho·dx = zeta·dt
+        self._cell_inertia = np.array([s.inertia_per_length_kgm for s in sec])[idx] * self.dx_cells
+        self._zeta_top = sec[0].impedance_nms
+        self._zeta_bottom = sec[-1].impedance_nms
+        self._junctions = []
+        for i in range(len(sec) - 1):
+            z = sec[i + 1].impedance_nms / sec[i].impedance_nms
+            self._junctions.append(
+                (
+                    int(self._ends[i]),
+                    int(self._starts[i + 1]),
+                    2 / (1 + z),
+                    (z - 1) / (1 + z),
+                    (1 - z) / (1 + z),
+                    2 * z / (1 + z),
+                )
+            )
+        self._decay = math.exp(-string.damping_per_s * self.dt_s)
+        f = string.friction
+        if f is not None:
+            radius = np.array([s.outer_radius_m for s in sec])[idx]
+            fn = f.normal_force.at(self.x_cells)
+            per_cell = (
+                self.dt_s * radius * fn / np.array([s.inertia_per_length_kgm for s in sec])[idx]
+            )
+            self._static_dw = per_cell * f.mu_static
+            self._kinetic_dw = per_cell * f.mu_kinetic
+            self._omega_c = f.omega_c_rad_s
+            self._grips = self._static_dw > 0  # cells with no side force cannot stick
+            self.static_torque_cells_nm = radius * f.mu_static * fn * self.dx_cells
+            self.kinetic_torque_cells_nm = radius * f.mu_kinetic * fn * self.dx_cells
+        else:
+            self._static_dw = None
+            self.static_torque_cells_nm = np.zeros(total)
+            self.kinetic_torque_cells_nm = np.zeros(total)
+        self._has_source = f is not None or string.damping_per_s > 0
+        self._w = np.empty(total)
+        self._tmp = np.empty(total)
+        self.state = PlantState(
+            alpha=np.zeros(total),
+            beta=np.zeros(total),
+            omega_td_rad_s=0.0,
+            omega_dh_rad_s=0.0,
+            substeps=0,
+            stuck=np.zeros(total, bool),
+        )
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def t_s(self) -> float:
+        """Simulation time, s."""
+        return self.state.substeps * self.dt_s
+
+    @property
+    def t_ns(self) -> int:
+        """Simulation time, integer nanoseconds (for logs)."""
+        return round(self.state.substeps * self.dt_s * _NS_PER_S)
+
+    def step(self, tau_motor_nm: float, dt_s: float) -> PlantOutput:
+        """Advance by ``dt_s`` with the motor torque held constant (zero-order hold).
+
+        Parameters
+        ----------
+        tau_motor_nm : float
+            Motor torque on the top drive, N·m.
+        dt_s : float
+            Duration, s: a positive whole multiple of :attr:`dt_s`.
+        """
+        if not math.isfinite(tau_motor_nm):
+            raise InputError(f"plant: motor torque must be finite, got {tau_motor_nm!r}")
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise InputError(f"plant: dt must be > 0, got {dt_s!r}")
+        k = round(dt_s / self.dt_s)
+        if k < 1 or abs(k * self.dt_s - dt_s) > 1e-9 * max(dt_s, 1.0):
+            raise InputError(
+                f"plant: dt={dt_s!r} s is not a whole multiple of the plant step {self.dt_s!r} s"
+            )
+        tau = float(tau_motor_nm)
+        for _ in range(k):
+            self._substep(tau)
+        st = self.state
+        st.tau_motor_nm = tau
+        if self._has_source:
+            st.disturbance_nm = self._last_disturbance()
+        if not (
+            math.isfinite(st.omega_td_rad_s)
+            and math.isfinite(st.omega_dh_rad_s)
+            and np.isfinite(st.alpha).all()
+        ):
+            raise SimulationError(f"plant: state became non-finite at t={self.t_s:.6f} s")
+        return self.output()
+
+    def output(self) -> PlantOutput:
+        """The current outputs (pure: does not change the state)."""
+        st = self.state
+        return PlantOutput(
+            t_s=self.t_s,
+            omega_td_rad_s=st.omega_td_rad_s,
+            tau_td_nm=st.tau_td_nm,
+            omega_dh_rad_s=st.omega_dh_rad_s,
+            tau_motor_nm=st.tau_motor_nm,
+            disturbance_nm=st.disturbance_nm,
+            stuck_fraction=float(st.stuck.mean()),
+        )
+
+    def profile(self) -> Profile:
+        """Speed and torque per cell (copies; pure)."""
+        a, b = self.state.alpha, self.state.beta
+        return Profile(
+            x_m=self.x_cells.copy(),
+            omega_rad_s=0.5 * (a + b),
+            tau_nm=0.5 * self.zeta_cells * (a - b),
+            stuck=self.state.stuck.copy(),
+        )
+
+    def energy_j(self) -> float:
+        """Kinetic plus elastic energy of string, top drive and BHA, J."""
+        st = self.state
+        string = 0.25 * float(np.sum(self._cell_inertia * (st.alpha**2 + st.beta**2)))
+        return string + 0.5 * (
+            self.string.top_drive_inertia_kgm2 * st.omega_td_rad_s**2
+            + self.string.bha_inertia_kgm2 * st.omega_dh_rad_s**2
+        )
+
+    def snapshot(self) -> PlantState:
+        """A copy of the full state."""
+        return self.state.copy()
+
+    def restore(self, state: PlantState) -> None:
+        """Continue from a state taken with :meth:`snapshot` (copied in)."""
+        if state.alpha.shape != self.state.alpha.shape:
+            raise InputError("plant: state has a different grid")
+        self.state = state.copy()
+
+    def set_uniform_rotation(self, omega_rad_s: float) -> None:
+        """Start from a rigid rotation at ``omega_rad_s`` with no twist (for tests)."""
+        st = self.state
+        st.alpha[:] = omega_rad_s
+        st.beta[:] = omega_rad_s
+        st.omega_td_rad_s = st.omega_dh_rad_s = float(omega_rad_s)
+
+    # ------------------------------------------------------------------ numerics
+    def _substep(self, u: float) -> None:
+        st = self.state
+        a, b = st.alpha, st.beta
+        dt = self.dt_s
+        beta_top = float(b[0])
+        alpha_bottom = float(a[-1])
+        arrivals = [(float(a[e]), float(b[s])) for e, s, *_ in self._junctions]
+        a[1:] = a[:-1]
+        b[:-1] = b[1:]
+
+        i_td = self.string.top_drive_inertia_kgm2
+        h = 0.5 * dt * self._zeta_top / i_td
+        w_old = st.omega_td_rad_s
+        w_new = (w_old * (1 - h) + dt * (u + self._zeta_top * beta_top) / i_td) / (1 + h)
+        w_mid = 0.5 * (w_old + w_new)
+        a[0] = 2 * w_mid - beta_top
+        st.omega_td_rad_s = w_new
+        st.tau_td_nm = self._zeta_top * (w_mid - beta_top)
+
+        i_bha = self.string.bha_inertia_kgm2
+        h = 0.5 * dt * self._zeta_bottom / i_bha
+        v_old = st.omega_dh_rad_s
+        v_new = (v_old * (1 - h) + 2 * h * alpha_bottom) / (1 + h)
+        b[-1] = (v_old + v_new) - alpha_bottom
+        st.omega_dh_rad_s = v_new
+
+        for (end, start, a1, a2, a3, a4), (a_in, b_in) in zip(
+            self._junctions, arrivals, strict=True
+        ):
+            a[start] = a1 * a_in + a2 * b_in
+            b[end] = a3 * a_in + a4 * b_in
+
+        st.substeps += 1
+        if self._has_source:
+            self._sources(a, b)
+
+    def _sources(self, a: np.ndarray, b: np.ndarray) -> None:
+        w, change = self._w, self._tmp
+        np.add(a, b, out=w)
+        w *= 0.5  # speed after transport
+        if self._decay != 1.0:
+            np.multiply(w, 1.0 - self._decay, out=change)  # damping's share of the change
+            w -= change
+        else:
+            change.fill(0.0)
+        if self._static_dw is not None:
+            speed = np.abs(w)
+            in_band = speed <= self._omega_c
+            held = np.clip(w, -self._static_dw, self._static_dw)
+            sliding = np.copysign(np.minimum(self._kinetic_dw, speed), w)
+            friction = np.where(in_band, held, sliding)
+            self.state.stuck = in_band & (speed <= self._static_dw) & self._grips
+            change += friction
+            self._friction_dw = friction
+        a -= change
+        b -= change
+        self._change = change
+
+    def _last_disturbance(self) -> float:
+        # torque = inertia × speed lost per step / dt, summed along the string
+        return float(np.dot(self._cell_inertia, self._change)) / self.dt_s
