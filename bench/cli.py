@@ -19,6 +19,7 @@ from bench.errors import BenchError
 #: subcommand -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("bench.simulate_cmd", "closed loop in one process, no bus"),
+    "perf": ("bench.perf_cmd", "benchmarks (real-time factors, compute times, bus load)"),
 }
 
 
