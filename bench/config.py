@@ -255,6 +255,7 @@ def _section(data: Any, label: str, key: str) -> Section:
         for name in ("length_m", "area_m2", "polar_moment_m4", "shear_modulus_pa", "density_kg_m3")
     }
     outer = r.number("outer_radius_m", None, positive=True) if r.has("outer_radius_m") else None
+    r.used.add("outer_radius_m")  # optional: listed among the valid keys
     r.finish()
     try:
         return Section(**values, outer_radius_m=outer)

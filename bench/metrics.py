@@ -5,7 +5,8 @@ from t_j to the next change (or the end):
 
 * ``overshoot_pct`` = 100·max(0, max((ω_DH − w_j)·sign Δ_j)) / |Δ_j|;
 * ``settling_time_s``: time after t_j + r_j until |ω_DH − w_j| stays within
-  max(0.05·|Δ_j|, 1 rpm) to the end of the window (``None`` if it never does);
+  max(0.05·|Δ_j|, 1 rpm) to the end of the window (``None`` if it never does, or is
+  inside for less than the window's last second: a finite record cannot tell more);
 * ``residual_osc_rpm``: peak-to-peak of ω_DH over the last 10 s of the window;
 * ``stick_slip_events``: falls of ω_DH below 1 rpm after it first exceeded 5 rpm, while
   the reference is above 5 rpm.
@@ -28,6 +29,7 @@ from controllers.reference import ReferenceSchedule
 
 _RPM = 60.0 / (2.0 * math.pi)
 RESIDUAL_WINDOW_S = 10.0
+SETTLED_FOR_S = 1.0
 STICK_BELOW_RPM = 1.0
 STICK_ARMED_ABOVE_RPM = 5.0
 REFERENCE_ACTIVE_RPM = 5.0
@@ -86,12 +88,12 @@ def _window(
     band = max(0.05 * abs(delta), 1.0)
     outside = np.abs(ww - target) > band
     after_ramp = tw >= start + ramp
-    if not after_ramp.any() or outside[-1]:
-        settling = None
+    late = np.nonzero(outside & after_ramp)[0]
+    last_out = float(tw[late[-1]]) if len(late) else start + ramp
+    if not after_ramp.any() or tw[-1] - last_out < SETTLED_FOR_S:
+        settling = None  # still outside, or inside too briefly to call it settled
     else:
-        late = np.nonzero(outside & after_ramp)[0]
-        last_out = tw[late[-1]] if len(late) else start + ramp
-        settling = max(0.0, float(last_out - (start + ramp)))
+        settling = max(0.0, last_out - (start + ramp))
     tail = tw >= tw[-1] - RESIDUAL_WINDOW_S
     residual = float(np.ptp(ww[tail]))
     count = sum(1 for e in events if start <= e < end)

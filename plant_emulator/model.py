@@ -20,13 +20,18 @@ Numerics
   With that pairing the discrete energy is conserved exactly when u = 0 and there is no
   friction or damping (tests/plant check it).  Junctions transmit and reflect with the
   coefficients of DESIGN.md §3, which conserve power exactly.
-* **Sources** (operator splitting, after transport): viscous damping decays each cell's
-  speed by ``exp(−k_t dt)``; then the side-force friction is a projection per cell.
-  With ``ω*`` the cell speed after transport and damping, ``Δ_s = dt·r_o·μ_s·F_N/(J·rho)``
-  and ``Δ_k`` likewise with μ_k: if ``|ω*| <= ω_c`` the static inclusion holds the cell
-  (``ω = 0`` exactly when ``|ω*| <= Δ_s``, else it slows by ``Δ_s``); otherwise kinetic
-  friction slows it by ``Δ_k``.  Friction changes speed only, never torque.  A stuck cell
-  is exactly still: the string cannot creep.
+* **Sources** (damping and side-force friction) are integrated with the trapezoidal rule
+  *along the characteristics*: each invariant carries half of the source of the cell it
+  leaves (explicit) and takes half of the source of the cell it enters (implicit).  A
+  plain splitting (transport, then source in place) would let the torque diffuse through
+  a stuck region at a rate ``c²·dt/2`` (about 100 m in a second here); with the
+  trapezoidal pairing the torque held by a stuck region stays put, as ``tau_t = −JG ω_x``
+  demands.  The implicit half is the friction inclusion, a projection per cell: with
+  ``ω*`` the cell speed after transport and the explicit half, ``Δ_s = dt·r_o·μ_s·F_N/(J·rho)``
+  and ``Δ_k`` likewise with μ_k, if ``|ω*| <= ω_c`` static friction holds the cell
+  (``ω = 0`` exactly when ``|ω*| <= Δ_s/2``, else it slows by ``Δ_s/2``); otherwise kinetic
+  friction slows it by ``Δ_k/2``; damping's half is implicit too.  Friction changes speed
+  only, never torque.  A stuck cell is exactly still: the string cannot creep.
 """
 
 from __future__ import annotations
@@ -88,6 +93,42 @@ def make_grid(string: StringParams, period_s: float, cells: int = 500) -> Grid:
     return Grid(dt_s=dt, substeps_per_period=m, cells=n, effective_lengths_m=lengths)
 
 
+def junction_coefficients(z: float) -> tuple[float, float, float, float]:
+    """Transmission/reflection at a junction with impedance ratio ``z = zeta_below/zeta_above``.
+
+    Returns ``(a1, a2, a3, a4)`` with ``alpha_below = a1·alpha_above + a2·beta_below`` and
+    ``beta_above = a3·alpha_above + a4·beta_below`` (speed and torque continuous).
+    """
+    return 2 / (1 + z), (z - 1) / (1 + z), (1 - z) / (1 + z), 2 * z / (1 + z)
+
+
+def friction_projection(
+    omega_star: np.ndarray, static_dw: np.ndarray, kinetic_dw: np.ndarray, omega_c_rad_s: float
+) -> np.ndarray:
+    """Speed change that side-force friction makes in one step (the inclusion per cell).
+
+    Parameters
+    ----------
+    omega_star : ndarray
+        Cell speeds after transport and damping, rad/s.
+    static_dw, kinetic_dw : ndarray
+        Largest speed change static and kinetic friction can make in one step, rad/s.
+    omega_c_rad_s : float
+        Threshold below which the static inclusion applies, rad/s.
+
+    Returns
+    -------
+    ndarray
+        The change to subtract from ``omega_star``: in the static band it is whatever
+        holds the cell still, up to ``static_dw``; above it, ``kinetic_dw`` against the
+        motion.  Never more than the speed itself, so friction never reverses a cell.
+    """
+    speed = np.abs(omega_star)
+    held = np.clip(omega_star, -static_dw, static_dw)
+    sliding = np.copysign(np.minimum(kinetic_dw, speed), omega_star)
+    return np.where(speed <= omega_c_rad_s, held, sliding)
+
+
 @dataclass(frozen=True, slots=True)
 class PlantOutput:
     """What the plant shows after a step (SI units).
@@ -130,6 +171,9 @@ class PlantState:
     omega_dh_rad_s: float
     substeps: int
     stuck: np.ndarray
+    #: (dt/2)·source of each cell from the last step (speed change, rad/s): the explicit
+    #: half of the next step's trapezoidal source update.
+    half_source: np.ndarray
     tau_td_nm: float = 0.0
     tau_motor_nm: float = 0.0
     disturbance_nm: float = 0.0
@@ -143,6 +187,7 @@ class PlantState:
             self.omega_dh_rad_s,
             self.substeps,
             self.stuck.copy(),
+            self.half_source.copy(),
             self.tau_td_nm,
             self.tau_motor_nm,
             self.disturbance_nm,
@@ -203,7 +248,7 @@ class DrillStringPlant:
                     2 * z / (1 + z),
                 )
             )
-        self._decay = math.exp(-string.damping_per_s * self.dt_s)
+        self._implicit_damping = 1.0 / (1.0 + 0.5 * string.damping_per_s * self.dt_s)
         f = string.friction
         if f is not None:
             radius = np.array([s.outer_radius_m for s in sec])[idx]
@@ -212,18 +257,19 @@ class DrillStringPlant:
                 self.dt_s * radius * fn / np.array([s.inertia_per_length_kgm for s in sec])[idx]
             )
             self._static_dw = per_cell * f.mu_static
-            self._kinetic_dw = per_cell * f.mu_kinetic
+            # each half of the trapezoidal source step may use half the capacity
+            self._half_static_dw = 0.5 * self._static_dw
+            self._half_kinetic_dw = 0.5 * per_cell * f.mu_kinetic
             self._omega_c = f.omega_c_rad_s
             self._grips = self._static_dw > 0  # cells with no side force cannot stick
             self.static_torque_cells_nm = radius * f.mu_static * fn * self.dx_cells
             self.kinetic_torque_cells_nm = radius * f.mu_kinetic * fn * self.dx_cells
         else:
-            self._static_dw = None
+            self._static_dw = self._half_static_dw = None
             self.static_torque_cells_nm = np.zeros(total)
             self.kinetic_torque_cells_nm = np.zeros(total)
         self._has_source = f is not None or string.damping_per_s > 0
         self._w = np.empty(total)
-        self._tmp = np.empty(total)
         self.state = PlantState(
             alpha=np.zeros(total),
             beta=np.zeros(total),
@@ -231,6 +277,7 @@ class DrillStringPlant:
             omega_dh_rad_s=0.0,
             substeps=0,
             stuck=np.zeros(total, bool),
+            half_source=np.zeros(total),
         )
 
     # ------------------------------------------------------------------ public API
@@ -332,6 +379,10 @@ class DrillStringPlant:
         st = self.state
         a, b = st.alpha, st.beta
         dt = self.dt_s
+        if self._has_source:
+            # explicit half of the last step's source, applied along the characteristics
+            a -= st.half_source
+            b -= st.half_source
         beta_top = float(b[0])
         alpha_bottom = float(a[-1])
         arrivals = [(float(a[e]), float(b[s])) for e, s, *_ in self._junctions]
@@ -365,27 +416,23 @@ class DrillStringPlant:
             self._sources(a, b)
 
     def _sources(self, a: np.ndarray, b: np.ndarray) -> None:
-        w, change = self._w, self._tmp
+        h = self.state.half_source
+        w = self._w
         np.add(a, b, out=w)
-        w *= 0.5  # speed after transport
-        if self._decay != 1.0:
-            np.multiply(w, 1.0 - self._decay, out=change)  # damping's share of the change
-            w -= change
+        w *= 0.5  # ω*: speed after transport and the explicit half of the source
+        if self._half_static_dw is not None:
+            friction = friction_projection(
+                w, self._half_static_dw, self._half_kinetic_dw, self._omega_c
+            )
+            self.state.stuck = (friction == w) & self._grips  # held exactly still
+            np.subtract(w, friction, out=h)
         else:
-            change.fill(0.0)
-        if self._static_dw is not None:
-            speed = np.abs(w)
-            in_band = speed <= self._omega_c
-            held = np.clip(w, -self._static_dw, self._static_dw)
-            sliding = np.copysign(np.minimum(self._kinetic_dw, speed), w)
-            friction = np.where(in_band, held, sliding)
-            self.state.stuck = in_band & (speed <= self._static_dw) & self._grips
-            change += friction
-            self._friction_dw = friction
-        a -= change
-        b -= change
-        self._change = change
+            h[:] = w
+        h *= self._implicit_damping  # ω_new
+        np.subtract(w, h, out=h)  # the implicit half: ω* − ω_new
+        a -= h
+        b -= h
 
     def _last_disturbance(self) -> float:
-        # torque = inertia × speed lost per step / dt, summed along the string
-        return float(np.dot(self._cell_inertia, self._change)) / self.dt_s
+        # source torque of each cell = inertia × 2·(half-step speed change) / dt
+        return 2.0 * float(np.dot(self._cell_inertia, self.state.half_source)) / self.dt_s
