@@ -138,7 +138,7 @@ def test_an_unknown_controller_on_the_command_line_lists_the_valid_ones(capsys):
 def test_a_bad_set_override_is_an_error():
     with pytest.raises(ConfigError, match="sections"):
         load_scenario("paper-b", ["string.sections.7.length_m=1"])
-    with pytest.raises(ConfigError, match="expected key.path=value"):
+    with pytest.raises(ConfigError, match=r"expected key\.path=value"):
         load_scenario("paper-b", ["duration_s"])
 
 

@@ -4,10 +4,25 @@ from __future__ import annotations
 
 from plant_emulator.params import FrictionParams, NormalForceProfile, Section, StringParams
 
-PIPE = dict(area_m2=0.005, polar_moment_m4=2.28e-5, shear_modulus_pa=6.1e10, density_kg_m3=7850)
-COLLAR = dict(area_m2=0.0229, polar_moment_m4=1.49e-4, shear_modulus_pa=6.7e10, density_kg_m3=7850)
+PIPE = {
+    "area_m2": 0.005,
+    "polar_moment_m4": 2.28e-5,
+    "shear_modulus_pa": 6.1e10,
+    "density_kg_m3": 7850,
+}
+COLLAR = {
+    "area_m2": 0.0229,
+    "polar_moment_m4": 1.49e-4,
+    "shear_modulus_pa": 6.7e10,
+    "density_kg_m3": 7850,
+}
 # a heavier pipe (5-1/2") to make a third, distinct impedance
-HEAVY = dict(area_m2=0.0093, polar_moment_m4=5.6e-5, shear_modulus_pa=6.1e10, density_kg_m3=7850)
+HEAVY = {
+    "area_m2": 0.0093,
+    "polar_moment_m4": 5.6e-5,
+    "shear_modulus_pa": 6.1e10,
+    "density_kg_m3": 7850,
+}
 
 
 def one_section() -> StringParams:
