@@ -44,6 +44,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``drillbench simulate``."""
     add_scenario_arguments(parser)
+    parser.add_argument("--plot", type=Path, metavar="PNG", help="draw speeds and torques")
     parser.add_argument("--quiet", action="store_true", help="no progress, no table")
 
 
@@ -81,6 +82,10 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     if args.csv:
         write_csv(args.csv, CSV_COLUMNS + EXTRA_COLUMNS, result.rows())
+    if args.plot:
+        from bench.plots import plot_runs
+
+        plot_runs([result], args.plot, f"{scenario.name}, {scenario.controller_name}")
     metrics = compute_metrics(result, scenario.reference)
     if args.metrics:
         write_json(args.metrics, metrics)
