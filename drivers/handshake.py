@@ -1,0 +1,713 @@
+"""The plant and controller roles: the lockstep handshake and the realtime watchdog.
+
+No physics and no control here: the plant role steps any object with
+``output()`` and ``step(tau_motor_nm, dt_s)`` (returning objects with the attributes of
+:class:`PlantSample`), and the controller role calls any function of a
+:class:`MeasurementFrame` returning a torque.  The adapters
+``plant_emulator/node.py`` and ``controllers/node.py`` bind the real ones.
+
+Lockstep (deterministic, faster than real time)
+    The plant sends PLANT_TRUTH(k) and PLANT_MEAS(k); the controller answers
+    TORQUE_CMD with ``seq_echo = k mod 16``, carrying whatever torque the link's
+    latency releases at t_k; the plant applies it over [t_k, t_k+1) (zero-order hold)
+    and steps.  No answer within ``retry_s``: the plant sends step k again (the
+    controller answers a repeated measurement with its cached command, without
+    stepping its law again); none within ``handshake_timeout_s``: the run stops with
+    :class:`~bench.errors.HandshakeTimeoutError` naming the node and the step.
+
+Realtime (wall clock, any controller that speaks the frames)
+    At deadline k the plant applies the newest valid command it holds to the period
+    just ended (so a controller that answers within the period gives the lockstep
+    result), sends step k, and sleeps.  No valid command for ``watchdog_s``: motor
+    torque zero and ``watchdog_tripped`` set, until valid commands return.
+
+Bad frames are counted per kind by the port and ignored; the roles add ``stale`` and
+``repeated`` (sequence and alive counters), and latch ``cmd_fault`` in PLANT_MEAS when a
+command was rejected.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from bench.errors import ConfigError, HandshakeTimeoutError, UnknownNameError
+from drivers.clocks import Schedule
+from drivers.codec import DecodedFrame
+from drivers.faults import FrameFaultError, RepeatedFrameError, StaleFrameError
+from drivers.link import CLOCKS, seconds_to_ns
+from drivers.port import Port
+from drivers.runtime import NodeState, Role
+
+logger = logging.getLogger(__name__)
+
+NS_PER_S = 1_000_000_000
+SEQ_MODULO = 16
+MODE_DISABLED = 0
+MODE_TORQUE = 1
+START_MODES = ("command", "peer", "now")
+
+
+def unwrap_step(seq: int, estimate: float) -> int:
+    """The step k ≡ ``seq`` (mod 16) nearest to ``estimate``."""
+    base = math.floor(estimate)
+    k = base - ((base - seq) % SEQ_MODULO)
+    if estimate - k > SEQ_MODULO / 2:
+        k += SEQ_MODULO
+    return k
+
+
+class PlantSample(Protocol):
+    """What the plant role reads from a plant's output (SI units)."""
+
+    omega_td_rad_s: float
+    tau_td_nm: float
+    tau_motor_nm: float
+    omega_dh_rad_s: float
+    disturbance_nm: float
+    stuck_fraction: float
+
+
+class PlantModel(Protocol):
+    """What the plant role steps (``plant_emulator.model.DrillStringPlant`` is one)."""
+
+    def output(self) -> Any:
+        """Outputs now (a :class:`PlantSample`)."""
+
+    def step(self, tau_motor_nm: float, dt_s: float) -> Any:
+        """Advance ``dt_s`` with the torque held; outputs after the step."""
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """How the plant node runs.
+
+    Parameters
+    ----------
+    period_s : float
+        Control period, s.
+    steps : int, optional
+        Steps to run (the plant stops, heartbeat STOPPED); ``None``: until STOP.
+    clock : {"lockstep", "realtime"}
+        Which clock.
+    watchdog_s : float
+        Realtime: torque to zero after this long without a valid command, s.
+    retry_s : float
+        Lockstep: send step k again after this long without its command, s.
+    handshake_timeout_s : float
+        Lockstep: give up on step k after this long, s.
+    start : {"command", "peer", "now"}
+        Start on BENCH_CTRL START, on the controller's first heartbeat, or at once.
+    send_truth : bool
+        Send the simulation-only PLANT_TRUTH frame.
+    spin_s : float
+        Realtime: poll without sleeping for this long before each deadline, s.
+    """
+
+    period_s: float
+    steps: int | None = None
+    clock: str = "lockstep"
+    watchdog_s: float = 0.1
+    retry_s: float = 0.05
+    handshake_timeout_s: float = 2.0
+    start: str = "command"
+    send_truth: bool = True
+    spin_s: float = 0.0002
+
+    def __post_init__(self) -> None:
+        _check_clock(self.clock)
+        if self.start not in START_MODES:
+            raise UnknownNameError("plant start mode", self.start, START_MODES)
+        for name in ("period_s", "watchdog_s", "retry_s", "handshake_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"plant node: {name} must be > 0, got {value!r}")
+        if not (math.isfinite(self.spin_s) and 0 <= self.spin_s < self.period_s):
+            raise ConfigError(f"plant node: spin_s must be in [0, period), got {self.spin_s!r}")
+        if self.steps is not None and self.steps < 1:
+            raise ConfigError(f"plant node: steps must be >= 1, got {self.steps!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class StepRecord:
+    """One control step as the plant ran it.
+
+    Attributes
+    ----------
+    step : int
+        k.
+    t_s : float
+        t_k = k · period, s.
+    output : PlantSample
+        The plant's outputs at t_k (what PLANT_MEAS(k) carried, before encoding).
+    torque_nm : float
+        Motor torque applied over [t_k, t_k+1), N·m (after the link).
+    watchdog_tripped : bool
+        Realtime: the torque is zero because the watchdog tripped.
+    decided_ns : int
+        Monotonic time the torque was chosen.
+    command_rx_ns : int, optional
+        Monotonic time the command applied was received (``None``: none yet).
+    """
+
+    step: int
+    t_s: float
+    output: Any
+    torque_nm: float
+    watchdog_tripped: bool
+    decided_ns: int
+    command_rx_ns: int | None
+
+
+def _check_clock(clock: str) -> None:
+    if clock not in CLOCKS:
+        raise UnknownNameError("clock", clock, CLOCKS)
+
+
+# --------------------------------------------------------------------------- plant
+class PlantRole(Role):
+    """Common part of the lockstep and realtime plant roles (see :func:`plant_role`)."""
+
+    node = "plant"
+    heartbeat_frame = "HEARTBEAT_PLANT"
+
+    def __init__(
+        self,
+        port: Port,
+        plant: PlantModel,
+        config: PlantConfig,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> None:
+        super().__init__(port, config.clock)
+        self.plant = plant
+        self.config = config
+        self.on_step = on_step
+        self.period_ns = seconds_to_ns(config.period_s)
+        self.k = 0
+        self.output: Any = None
+        self.started = False
+        self.cmd_fault = False
+        self.watchdog_tripped = False
+        self.commands_accepted = 0
+        self.peer_seen_ns: int | None = None
+        self._last_alive: int | None = None
+        self._last_echo: int | None = None
+        self._clamp_warned: set[str] = set()
+        port.on_fault = self._on_fault
+
+    @property
+    def step_index(self) -> int:
+        return self.k
+
+    def _on_fault(self, fault: FrameFaultError) -> None:
+        if fault.frame == "TORQUE_CMD":
+            self.cmd_fault = True
+
+    def begin(self, now_ns: int) -> None:
+        super().begin(now_ns)
+        if self.config.start == "now":
+            self.start(now_ns)
+
+    def start(self, now_ns: int) -> None:
+        if self.started or self.done:
+            return
+        self.started = True
+        self.state = NodeState.RUNNING
+        self.output = self.plant.output()
+        logger.info("plant: %s run started (period %.4g s)", self.clock, self.config.period_s)
+        self._start(now_ns)
+
+    def _start(self, now_ns: int) -> None:
+        raise NotImplementedError
+
+    def reset(self, now_ns: int) -> None:
+        self.cmd_fault = False
+        self._last_alive = None
+        self._last_echo = None
+
+    def handle(self, frame: DecodedFrame, now_ns: int) -> None:
+        if frame.name == "TORQUE_CMD":
+            if self.started and not self.done:
+                self._on_command(frame, now_ns)
+        elif frame.name == "HEARTBEAT_CONTROLLER":
+            self.peer_seen_ns = now_ns
+            if (
+                self.config.start == "peer"
+                and not self.started
+                and frame.values["state"] in (NodeState.READY, NodeState.RUNNING)
+            ):
+                self.start(now_ns)
+
+    def _on_command(self, frame: DecodedFrame, now_ns: int) -> None:
+        raise NotImplementedError
+
+    def _record(self, torque: float, now_ns: int, rx_ns: int | None) -> None:
+        if self.on_step is not None:
+            self.on_step(
+                StepRecord(
+                    self.k,
+                    self.k * self.config.period_s,
+                    self.output,
+                    torque,
+                    self.watchdog_tripped,
+                    now_ns,
+                    rx_ns,
+                )
+            )
+
+    def _send_step(self) -> list[Any]:
+        """Send PLANT_TRUTH(k) and PLANT_MEAS(k); returns the messages put on the bus."""
+        y = self.output
+        seq = self.k % SEQ_MODULO
+        t_ns = self.k * self.period_ns
+        clamped: tuple[str, ...] = ()
+        sent = []
+        if self.config.send_truth:
+            truth, clamped = self.port.codec.clamp(
+                "PLANT_TRUTH",
+                {
+                    "omega_dh": y.omega_dh_rad_s,
+                    "disturbance": y.disturbance_nm,
+                    "stuck_fraction": y.stuck_fraction,
+                    "seq": seq,
+                },
+            )
+            sent.append(self.port.send("PLANT_TRUTH", truth, t_ns=t_ns))
+        meas, clamped_meas = self.port.codec.clamp(
+            "PLANT_MEAS",
+            {
+                "omega_td": y.omega_td_rad_s,
+                "tau_td": y.tau_td_nm,
+                "tau_motor": y.tau_motor_nm,
+                "seq": seq,
+                "running": 1,
+                "watchdog_tripped": int(self.watchdog_tripped),
+                "clamped": 0,
+                "cmd_fault": int(self.cmd_fault),
+            },
+        )
+        clamped += clamped_meas
+        if clamped:
+            meas["clamped"] = 1
+            for name in set(clamped) - self._clamp_warned:
+                self._clamp_warned.add(name)
+                logger.warning(
+                    "plant: %s out of its frame range at step %d, clamped (status bit clamped)",
+                    name, self.k,
+                )  # fmt: skip
+        sent.append(self.port.send("PLANT_MEAS", meas, t_ns=t_ns))
+        return [m for m in sent if m is not None]
+
+    def _sequence_fault(self, fault_cls: type[FrameFaultError], message: str) -> None:
+        self.port.count_fault(fault_cls(f"plant: {message}", frame="TORQUE_CMD"))
+
+
+class LockstepPlant(PlantRole):
+    """The plant side of the lockstep handshake."""
+
+    def _start(self, now_ns: int) -> None:
+        self._begin_step(now_ns)
+
+    def _begin_step(self, now_ns: int) -> None:
+        self._messages = self._send_step()
+        self._retry_at = now_ns + seconds_to_ns(self.config.retry_s)
+        self._give_up_at = now_ns + seconds_to_ns(self.config.handshake_timeout_s)
+        self._tries = 0
+
+    def _on_command(self, frame: DecodedFrame, now_ns: int) -> None:
+        v = frame.values
+        seq = self.k % SEQ_MODULO
+        if v["seq_echo"] != seq:
+            if self.k > 0 and v["seq_echo"] == (self.k - 1) % SEQ_MODULO:
+                self._sequence_fault(
+                    RepeatedFrameError, f"TORQUE_CMD answers step {self.k - 1} again"
+                )
+            else:
+                self._sequence_fault(
+                    StaleFrameError,
+                    f"TORQUE_CMD seq_echo={v['seq_echo']} while waiting for step {self.k} "
+                    f"(seq {seq})",
+                )
+            return
+        if v["alive"] == self._last_alive:
+            self._sequence_fault(RepeatedFrameError, f"TORQUE_CMD alive={v['alive']} repeated")
+            return
+        self._last_alive = v["alive"]
+        self.commands_accepted += 1
+        held = self.port.admit(frame, self.k * self.period_ns).values
+        torque = float(held["torque"]) if held["mode"] == MODE_TORQUE else 0.0
+        self._record(torque, now_ns, now_ns)
+        self.output = self.plant.step(torque, self.config.period_s)
+        self.k += 1
+        if self.config.steps is not None and self.k >= self.config.steps:
+            self.done = True
+            return
+        self._begin_step(now_ns)
+
+    def next_wakeup_ns(self) -> int | None:
+        if not self.started or self.done:
+            return None
+        return self._retry_at
+
+    def on_wakeup(self, now_ns: int) -> None:
+        if now_ns >= self._give_up_at:
+            if self.peer_seen_ns is None:
+                peer = "no controller heartbeat ever seen"
+            else:
+                ago = (now_ns - self.peer_seen_ns) / 1e9
+                peer = f"controller heartbeat last seen {ago:.2f} s ago"
+            raise HandshakeTimeoutError(
+                f"plant: no TORQUE_CMD for step {self.k} (t={self.k * self.config.period_s:.6g} s) "
+                f"after {self._tries} retries in {self.config.handshake_timeout_s:g} s ({peer})"
+            )
+        self._tries += 1
+        logger.debug("plant: step %d unanswered, retry %d", self.k, self._tries)
+        for msg in self._messages:
+            self.port.resend(msg)
+        self._retry_at = now_ns + seconds_to_ns(self.config.retry_s)
+
+    @property
+    def retries(self) -> int:
+        """Retries of the current step."""
+        return getattr(self, "_tries", 0)
+
+
+class RealtimePlant(PlantRole):
+    """The plant on the wall clock: absolute schedule, zero-order hold, watchdog."""
+
+    def __init__(
+        self,
+        port: Port,
+        plant: PlantModel,
+        config: PlantConfig,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> None:
+        super().__init__(port, plant, config, on_step)
+        self.schedule = Schedule(self.period_ns)
+        self.spin_ns = seconds_to_ns(config.spin_s)
+        self.watchdog_ns = seconds_to_ns(config.watchdog_s)
+        self.held_torque = 0.0
+        self.last_valid_ns: int | None = None
+        self.watchdog_trips = 0
+        self._started_ns = 0
+
+    def _start(self, now_ns: int) -> None:
+        self._started_ns = now_ns
+        self.schedule.start(now_ns)
+        self._send_step()
+
+    def next_wakeup_ns(self) -> int | None:
+        if not self.started or self.done:
+            return None
+        return self.schedule.next_deadline_ns
+
+    def on_wakeup(self, now_ns: int) -> None:
+        periods = self.schedule.tick(now_ns)
+        self._watchdog(now_ns)
+        have = self.last_valid_ns is not None and not self.watchdog_tripped
+        torque = self.held_torque if have else 0.0
+        self._record(torque, now_ns, self.last_valid_ns)
+        self.output = self.plant.step(torque, periods * self.config.period_s)
+        self.k += periods
+        if self.config.steps is not None and self.k >= self.config.steps:
+            self.done = True
+            return
+        self._send_step()
+
+    def _watchdog(self, now_ns: int) -> None:
+        since = self.last_valid_ns if self.last_valid_ns is not None else self._started_ns
+        if not self.watchdog_tripped and now_ns - since > self.watchdog_ns:
+            self.watchdog_tripped = True
+            self.watchdog_trips += 1
+            # Resynchronise on whatever valid command comes next (a restarted controller).
+            self._last_alive = None
+            self._last_echo = None
+            logger.warning(
+                "plant: watchdog tripped at step %d: no valid TORQUE_CMD for %.0f ms, "
+                "motor torque 0",
+                self.k, (now_ns - since) / 1e6,
+            )  # fmt: skip
+
+    def _on_command(self, frame: DecodedFrame, now_ns: int) -> None:
+        v = frame.values
+        if self._last_alive is not None and v["alive"] == self._last_alive:
+            self._sequence_fault(RepeatedFrameError, f"TORQUE_CMD alive={v['alive']} repeated")
+            return
+        if self._last_echo is not None:
+            delta = (v["seq_echo"] - self._last_echo) % SEQ_MODULO
+            if delta == 0:
+                self._sequence_fault(
+                    RepeatedFrameError, f"TORQUE_CMD seq_echo={v['seq_echo']} repeated"
+                )
+                return
+            if delta >= SEQ_MODULO // 2:
+                self._sequence_fault(
+                    StaleFrameError,
+                    f"TORQUE_CMD seq_echo={v['seq_echo']} is older than {self._last_echo}",
+                )
+                return
+        self._last_alive = v["alive"]
+        self._last_echo = v["seq_echo"]
+        self.commands_accepted += 1
+        self.held_torque = float(v["torque"]) if v["mode"] == MODE_TORQUE else 0.0
+        self.last_valid_ns = now_ns
+        if self.watchdog_tripped:
+            self.watchdog_tripped = False
+            logger.warning("plant: valid TORQUE_CMD again at step %d: watchdog cleared", self.k)
+
+    def reset(self, now_ns: int) -> None:
+        super().reset(now_ns)
+        self.watchdog_tripped = False
+
+
+def plant_role(
+    port: Port,
+    plant: PlantModel,
+    config: PlantConfig,
+    on_step: Callable[[StepRecord], None] | None = None,
+) -> PlantRole:
+    """The plant role for ``config.clock``."""
+    cls = LockstepPlant if config.clock == "lockstep" else RealtimePlant
+    return cls(port, plant, config, on_step)
+
+
+# --------------------------------------------------------------------------- controller
+@dataclass(frozen=True, slots=True)
+class MeasurementFrame:
+    """What the controller node hands its control law at step k (SI units).
+
+    The truth fields are NaN unless the plant sends PLANT_TRUTH and the controller
+    node was configured to wait for it.
+    """
+
+    step: int
+    t_s: float
+    omega_td_rad_s: float
+    tau_td_nm: float
+    tau_motor_nm: float
+    omega_dh_rad_s: float
+    disturbance_nm: float
+    stuck_fraction: float
+    running: bool
+    watchdog_tripped: bool
+    clamped: bool
+    cmd_fault: bool
+    received_ns: int
+
+
+ControlLaw = Callable[[MeasurementFrame], float]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """How the controller node runs.
+
+    Parameters
+    ----------
+    period_s : float
+        Control period, s (t_k = k · period).
+    clock : {"lockstep", "realtime"}
+        Which clock.
+    needs_truth : bool
+        Answer only measurements whose PLANT_TRUTH arrived (simulation-only laws).
+    handshake_timeout_s : float, optional
+        Stop with :class:`~bench.errors.HandshakeTimeoutError` when no measurement
+        comes for this long after the first one, s; ``None``: wait for ever.
+    """
+
+    period_s: float
+    clock: str = "lockstep"
+    needs_truth: bool = False
+    handshake_timeout_s: float | None = 2.0
+
+    def __post_init__(self) -> None:
+        _check_clock(self.clock)
+        if not (math.isfinite(self.period_s) and self.period_s > 0):
+            raise ConfigError(f"controller node: period_s must be > 0, got {self.period_s!r}")
+        t = self.handshake_timeout_s
+        if t is not None and not (math.isfinite(t) and t > 0):
+            raise ConfigError(f"controller node: handshake_timeout_s must be > 0, got {t!r}")
+
+
+class ControllerRole(Role):
+    """The controller side: answer every new measurement with one command.
+
+    Parameters
+    ----------
+    port : Port
+        The controller's port.
+    law : callable
+        ``law(MeasurementFrame) -> torque`` (N·m).
+    config : ControllerConfig
+        Clock, period, truth requirement, timeout.
+    on_step : callable, optional
+        Called with ``(MeasurementFrame, torque_nm)`` after each command is sent.
+    """
+
+    node = "controller"
+    heartbeat_frame = "HEARTBEAT_CONTROLLER"
+
+    def __init__(
+        self,
+        port: Port,
+        law: ControlLaw,
+        config: ControllerConfig,
+        on_step: Callable[[MeasurementFrame, float], None] | None = None,
+    ) -> None:
+        super().__init__(port, config.clock)
+        self.law = law
+        self.config = config
+        self.on_step = on_step
+        self.period_ns = seconds_to_ns(config.period_s)
+        self.k: int | None = None
+        self.commands_sent = 0
+        self.retries_answered = 0
+        self.missing_truth = 0
+        self._alive = 0
+        self._truth: DecodedFrame | None = None
+        self._cached: Any = None
+        self._last_rx_ns: int | None = None
+        self._plant_hb: tuple[int, int] | None = None  # (step, rx time)
+        self._clamp_warned = False
+        spec = port.codec.spec("TORQUE_CMD").signals["torque"]
+        self._torque_range = (spec.minimum, spec.maximum)
+
+    @property
+    def step_index(self) -> int:
+        return self.k if self.k is not None else 0
+
+    def reset(self, now_ns: int) -> None:
+        self.k = None
+        self._truth = None
+        self._cached = None
+
+    def handle(self, frame: DecodedFrame, now_ns: int) -> None:
+        name = frame.name
+        if name == "PLANT_MEAS":
+            self._on_measurement(frame, now_ns)
+        elif name == "PLANT_TRUTH":
+            self._truth = frame
+        elif name == "HEARTBEAT_PLANT":
+            state = frame.values["state"]
+            if state in (NodeState.STOPPED, NodeState.FAULT):
+                logger.info("controller: plant %s, stopping", NodeState(state).name)
+                self.done = True
+            else:
+                self._plant_hb = (frame.values["step"], now_ns)
+
+    def _estimate(self, now_ns: int) -> float | None:
+        """Where the plant is now, in steps, from the last measurement or heartbeat."""
+        if self.k is not None and self._last_rx_ns is not None:
+            return self.k + (now_ns - self._last_rx_ns) / self.period_ns
+        if self._plant_hb is not None:
+            step, rx = self._plant_hb
+            return step + (now_ns - rx) / self.period_ns
+        return None
+
+    def _resolve(self, seq: int, now_ns: int) -> int | None:
+        """Step of a measurement with ``seq``; ``None`` after counting why not."""
+        k = self.k
+        if self.clock == "lockstep":
+            if k is None:
+                if self._plant_hb is None:
+                    if seq == 0:
+                        return 0
+                    self._fault(
+                        StaleFrameError,
+                        f"PLANT_MEAS seq={seq} before step 0 and before any plant heartbeat",
+                    )
+                    return None
+                return max(0, unwrap_step(seq, self._plant_hb[0]))
+            if seq == (k + 1) % SEQ_MODULO:
+                return k + 1
+            if seq == k % SEQ_MODULO:
+                return k  # the plant's retry: answered from the cache
+            self._fault(StaleFrameError, f"PLANT_MEAS seq={seq} after step {k}")
+            return None
+        estimate = self._estimate(now_ns)
+        if estimate is None:
+            return seq  # a fresh start: the plant began less than a heartbeat ago
+        resolved = unwrap_step(seq, estimate)
+        if k is not None and resolved <= k:
+            cls = RepeatedFrameError if resolved == k else StaleFrameError
+            self._fault(cls, f"PLANT_MEAS seq={seq} (step {resolved}) after step {k}")
+            return None
+        return max(0, resolved)
+
+    def _fault(self, cls: type[FrameFaultError], message: str) -> None:
+        self.port.count_fault(cls(f"controller: {message}", frame="PLANT_MEAS"))
+
+    def _on_measurement(self, frame: DecodedFrame, now_ns: int) -> None:
+        seq = frame.values["seq"]
+        k = self._resolve(seq, now_ns)
+        if k is None:
+            return
+        if k == self.k:  # lockstep retry of the step just answered
+            if self._cached is not None:
+                self.retries_answered += 1
+                self.port.resend(self._cached)
+            return
+        truth = self._truth
+        if truth is not None and truth.values["seq"] != seq:
+            truth = None
+        if self.config.needs_truth and truth is None:
+            self.missing_truth += 1
+            logger.debug("controller: step %d without its PLANT_TRUTH, not answered", k)
+            return
+        t_ns = k * self.period_ns
+        meas = self.port.admit(frame, t_ns).values
+        tv = self.port.admit(truth, t_ns).values if truth is not None else None
+        nan = math.nan
+        mf = MeasurementFrame(
+            step=k,
+            t_s=k * self.config.period_s,
+            omega_td_rad_s=meas["omega_td"],
+            tau_td_nm=meas["tau_td"],
+            tau_motor_nm=meas["tau_motor"],
+            omega_dh_rad_s=tv["omega_dh"] if tv else nan,
+            disturbance_nm=tv["disturbance"] if tv else nan,
+            stuck_fraction=tv["stuck_fraction"] if tv else nan,
+            running=bool(meas["running"]),
+            watchdog_tripped=bool(meas["watchdog_tripped"]),
+            clamped=bool(meas["clamped"]),
+            cmd_fault=bool(meas["cmd_fault"]),
+            received_ns=now_ns,
+        )
+        self.state = NodeState.RUNNING
+        torque = float(self.law(mf))
+        lo, hi = self._torque_range
+        if math.isfinite(torque) and not lo <= torque <= hi:
+            if not self._clamp_warned:
+                self._clamp_warned = True
+                logger.warning(
+                    "controller: torque %.1f N·m beyond the frame range [%g, %g], clamped",
+                    torque, lo, hi,
+                )  # fmt: skip
+            torque = min(max(torque, lo), hi)
+        self._cached = self.port.send(
+            "TORQUE_CMD",
+            {"torque": torque, "seq_echo": seq, "mode": MODE_TORQUE, "alive": self._alive},
+            t_ns=t_ns,
+        )
+        self._alive = (self._alive + 1) % SEQ_MODULO
+        self.k = k
+        self._last_rx_ns = now_ns
+        self.commands_sent += 1
+        if self.on_step is not None:
+            self.on_step(mf, torque)
+
+    def next_wakeup_ns(self) -> int | None:
+        if self.config.handshake_timeout_s is None or self._last_rx_ns is None or self.done:
+            return None
+        return self._last_rx_ns + seconds_to_ns(self.config.handshake_timeout_s)
+
+    def on_wakeup(self, now_ns: int) -> None:
+        assert self.k is not None
+        raise HandshakeTimeoutError(
+            f"controller: no PLANT_MEAS for step {self.k + 1} "
+            f"(t={(self.k + 1) * self.config.period_s:.6g} s) within "
+            f"{self.config.handshake_timeout_s:g} s"
+        )

@@ -1,0 +1,303 @@
+"""A node's port on the bus: python-can bus + codec + link, with fault counting.
+
+The port is the only thing a node talks to.  It sends frames by name and physical
+values, and hands back decoded frames; bad frames are counted per kind
+(:class:`~drivers.faults.FaultCounter`) and never reach the node.  Link impairments
+happen here (:class:`~drivers.link.Link`): in realtime the port holds frames back in
+two small heaps, released while the node waits in :meth:`Port.receive`, so a node
+needs no thread.
+
+``tap``, when given, sees every frame the port receives from the bus (before the link)
+and every frame it puts on the bus, raw and decoded: a hook for in-process recording.
+Other processes record by opening their own bus on the same config string.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from bench.errors import BusError
+from drivers.codec import Codec, DecodedFrame
+from drivers.faults import DlcError, FaultCounter, FrameFaultError, UnknownFrameError
+from drivers.link import Link
+
+logger = logging.getLogger(__name__)
+
+
+class BusLostError(BusError):
+    """The bus failed while a node was using it (the server went away, the link is down)."""
+
+    exit_code = 1
+
+
+@dataclass(frozen=True, slots=True)
+class FrameEvent:
+    """One frame seen by a port (for :attr:`Port.tap`).
+
+    Attributes
+    ----------
+    direction : {"rx", "tx"}
+        Received from the bus, or put on it.
+    node : str
+        The port's node name.
+    message : can.Message
+        The raw frame (python-can's timestamp: receive time for rx).
+    frame : DecodedFrame, optional
+        The frame decoded through the DBC, when it decodes.
+    fault : FrameFaultError, optional
+        Why it does not decode.
+    monotonic_ns : int
+        When the port saw it (``time.monotonic_ns``).
+    """
+
+    direction: str
+    node: str
+    message: can.Message
+    frame: DecodedFrame | None
+    fault: FrameFaultError | None
+    monotonic_ns: int
+
+
+Tap = Callable[[FrameEvent], None]
+
+
+class Port:
+    """Send and receive drillbench frames on one bus.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        An open python-can bus (the port does not own it unless ``own_bus``).
+    codec : Codec
+        The contract, with this bench's node offset.
+    node : str
+        Node name for logs and fault counts (``plant``, ``controller``).
+    link : Link, optional
+        Impairments this node's side applies.
+    tap : callable, optional
+        Called with a :class:`FrameEvent` for every frame in and out.
+    own_bus : bool
+        Shut the bus down in :meth:`close`.
+    send_timeout_s : float
+        How long a send may wait for room in the interface's queue, s.
+    """
+
+    def __init__(
+        self,
+        bus: Any,
+        codec: Codec,
+        *,
+        node: str,
+        link: Link | None = None,
+        tap: Tap | None = None,
+        own_bus: bool = False,
+        send_timeout_s: float = 0.05,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.node = node
+        self.link = link
+        self.tap = tap
+        self.own_bus = own_bus
+        self.send_timeout_s = send_timeout_s
+        self.clock = clock
+        self.faults = FaultCounter(node)
+        #: Called with every fault counted (after counting), e.g. to latch a status bit.
+        self.on_fault: Callable[[FrameFaultError], None] | None = None
+        self.frames_rx = 0
+        self.frames_tx = 0
+        self._ids = {name: codec.frame_id(name) for name in codec.frames}
+        self._seq = itertools.count()
+        # realtime link: (release_ns, order, payload)
+        self._outgoing: list[tuple[int, int, str, dict[str, Any]]] = []
+        self._incoming: list[tuple[int, int, DecodedFrame]] = []
+        self._realtime = link is not None and link.clock == "realtime"
+        self._closed = False
+
+    # ------------------------------------------------------------------ faults
+    def count_fault(self, fault: FrameFaultError) -> None:
+        """Count (and log) a fault found by the node itself (stale, repeated…)."""
+        self.faults.count(fault)
+        if self.on_fault is not None:
+            self.on_fault(fault)
+
+    # ------------------------------------------------------------------ send
+    def send(self, name: str, values: Mapping[str, Any], *, t_ns: int | None = None) -> Any:
+        """Encode and send frame ``name``; returns the :class:`can.Message` sent, or
+        ``None`` when the link dropped or holds it back.
+
+        Parameters
+        ----------
+        name : str
+            Frame name.
+        values : mapping
+            Physical value of every signal but the CRC.
+        t_ns : int, optional
+            Simulated time of the sample, ns (lockstep links need it).
+        """
+        link = self.link
+        if link is not None and link.applies_to(name):
+            if link.clock == "lockstep":
+                if t_ns is None:
+                    raise ValueError(f"{self.node}: a lockstep link needs t_ns to send {name}")
+                values = link.hold(name, values, t_ns)
+            else:
+                now = self.clock()
+                release = link.admit(name, now)
+                if release is None:
+                    return None
+                if release > now:
+                    heapq.heappush(self._outgoing, (release, next(self._seq), name, dict(values)))
+                    return None
+                values = link.quantise(name, values)
+        return self._transmit(name, values)
+
+    def _transmit(self, name: str, values: Mapping[str, Any]) -> Any:
+        data = self.codec.encode(name, values)
+        msg = can.Message(
+            arbitration_id=self._ids[name], data=data, is_extended_id=False, dlc=len(data)
+        )
+        self.resend(msg)
+        return msg
+
+    def resend(self, msg: Any) -> None:
+        """Put an already encoded frame on the bus again (lockstep retries)."""
+        try:
+            self.bus.send(msg, timeout=self.send_timeout_s)
+        except Exception as err:  # every backend has its own errors; all mean the same
+            raise BusLostError(f"{self.node}: cannot send on {self._bus_name()}: {err}") from err
+        self.frames_tx += 1
+        if self.tap is not None:
+            frame = self.codec.decode(msg.arbitration_id, msg.data)
+            self.tap(FrameEvent("tx", self.node, msg, frame, None, self.clock()))
+
+    def _release_outgoing(self, now: int) -> None:
+        while self._outgoing and self._outgoing[0][0] <= now:
+            _, _, name, values = heapq.heappop(self._outgoing)
+            assert self.link is not None
+            self._transmit(name, self.link.quantise(name, values))
+
+    # ------------------------------------------------------------------ receive
+    def receive(self, until_ns: int, *, spin_ns: int = 0) -> DecodedFrame | None:
+        """The next good frame, or ``None`` once the monotonic clock reaches ``until_ns``.
+
+        Blocks in the bus until ``until_ns - spin_ns``, then polls without blocking
+        (``spin_ns`` > 0 buys wake-up precision near a deadline; it never spins longer).
+        Frames held back by a realtime link are released on time while waiting.
+        """
+        clock = self.clock
+        polled = False  # the bus is polled at least once, even past the deadline
+        while True:
+            now = clock()
+            if self._realtime:
+                self._release_outgoing(now)
+                if self._incoming and self._incoming[0][0] <= now:
+                    frame = heapq.heappop(self._incoming)[2]
+                    assert self.link is not None
+                    return _with_values(frame, self.link.quantise(frame.name, frame.values))
+            if polled and now >= until_ns:
+                return None
+            wake = until_ns
+            if self._outgoing:
+                wake = min(wake, self._outgoing[0][0])
+            if self._incoming:
+                wake = min(wake, self._incoming[0][0])
+            remaining = wake - now
+            timeout = 0.0 if remaining <= spin_ns else (remaining - spin_ns) / 1e9
+            try:
+                msg = self.bus.recv(timeout)
+            except Exception as err:
+                raise BusLostError(
+                    f"{self.node}: cannot receive on {self._bus_name()}: {err}"
+                ) from err
+            polled = True
+            if msg is None:
+                continue
+            frame = self._decode(msg)
+            if frame is None:
+                continue
+            link = self.link
+            if self._realtime and link is not None and link.applies_to(frame.name):
+                rx = clock()
+                release = link.admit(frame.name, rx)
+                if release is None:
+                    continue
+                if release > rx:
+                    heapq.heappush(self._incoming, (release, next(self._seq), frame))
+                    continue
+                return _with_values(frame, link.quantise(frame.name, frame.values))
+            return frame
+
+    def admit(self, frame: DecodedFrame, t_ns: int) -> DecodedFrame:
+        """A received frame as the link delivers it at simulated time ``t_ns`` (lockstep).
+
+        Call it only for frames the node accepts (after its sequence checks), once
+        per frame and step; in realtime (or without a link) the frame is returned as is.
+        """
+        link = self.link
+        if link is None or link.clock != "lockstep" or not link.applies_to(frame.name):
+            return frame
+        return _with_values(frame, link.hold(frame.name, frame.values, t_ns))
+
+    def _decode(self, msg: Any) -> DecodedFrame | None:
+        self.frames_rx += 1
+        fault: FrameFaultError | None = None
+        frame = None
+        try:
+            if msg.is_error_frame or msg.is_remote_frame:
+                kind = "error" if msg.is_error_frame else "remote"
+                raise UnknownFrameError(
+                    f"{kind} frame id 0x{msg.arbitration_id:03X}", frame_id=msg.arbitration_id
+                )
+            if msg.is_fd:
+                raise DlcError(
+                    f"CAN FD frame id 0x{msg.arbitration_id:03X}: the contract is classical CAN",
+                    frame_id=msg.arbitration_id,
+                )
+            frame = self.codec.decode(
+                msg.arbitration_id,
+                msg.data,
+                is_extended_id=msg.is_extended_id,
+                timestamp=msg.timestamp,
+            )
+        except FrameFaultError as err:
+            fault = err
+        if self.tap is not None:
+            self.tap(FrameEvent("rx", self.node, msg, frame, fault, self.clock()))
+        if fault is not None:
+            self.count_fault(fault)
+        return frame
+
+    # ------------------------------------------------------------------ misc
+    @property
+    def pending(self) -> int:
+        """Frames a realtime link still holds back."""
+        return len(self._outgoing) + len(self._incoming)
+
+    def _bus_name(self) -> str:
+        return str(getattr(self.bus, "channel_info", type(self.bus).__name__))
+
+    def close(self) -> None:
+        """Shut the bus down if this port owns it."""
+        if not self._closed and self.own_bus:
+            self.bus.shutdown()
+        self._closed = True
+
+    def __enter__(self) -> Port:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _with_values(frame: DecodedFrame, values: dict[str, Any]) -> DecodedFrame:
+    return DecodedFrame(frame.name, frame.frame_id, values, frame.timestamp)

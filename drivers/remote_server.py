@@ -1,0 +1,236 @@
+"""python-can-remote's server, bound to loopback only, backed by python-can's virtual bus.
+
+Where the kernel has no SocketCAN, the nodes of a run (separate processes) share a bus
+through one :class:`can_remote.RemoteServer`: each client connects with
+``interface='remote'`` and the server gives it its own python-can ``virtual`` bus on
+one channel, so every frame one client sends reaches all the others.
+
+``RemoteServer``'s default host is ``0.0.0.0`` (every interface): this module always
+passes a loopback address and refuses anything else.  The port is chosen by the
+kernel (port 0), so parallel runs never collide.
+
+Run as a program (``python -m drivers.remote_server``) it prints one JSON line with the
+address, serves until its stdin closes (so it dies with its parent, no orphan) or it
+gets SIGTERM, and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ipaddress
+import json
+import logging
+import os
+import select
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from typing import Any
+
+from bench.errors import BusError, ConfigError
+
+logger = logging.getLogger(__name__)
+
+#: Host every server of the bench binds to.
+LOOPBACK = "127.0.0.1"
+
+
+def check_loopback(host: str) -> str:
+    """Return ``host`` if it is a loopback address, else raise :class:`ConfigError`."""
+    try:
+        address = ipaddress.ip_address(host)
+    except ValueError:
+        raise ConfigError(
+            f"remote CAN server host must be a loopback IP address (127.0.0.1), got {host!r}"
+        ) from None
+    if not address.is_loopback:
+        raise ConfigError(
+            f"remote CAN server host {host} is not loopback: the bench never listens "
+            f"beyond this machine (use 127.0.0.1)"
+        )
+    return host
+
+
+def _make_server(host: str, port: int, channel: str) -> Any:
+    from can_remote import RemoteServer
+
+    # Server-side config overrides whatever a client asks for: always the virtual bus.
+    server = RemoteServer(check_loopback(host), port, interface="virtual", channel=channel)
+    logging.getLogger("can_remote.server").setLevel(logging.WARNING)
+    return server
+
+
+class RemoteServerThread:
+    """The loopback server in a thread of this process (single-process use, tests).
+
+    Parameters
+    ----------
+    host : str
+        Loopback address to bind.
+    port : int
+        TCP port; 0 lets the kernel choose a free one.
+    channel : str, optional
+        Name of the virtual channel behind the server (unique by default).
+    """
+
+    def __init__(self, host: str = LOOPBACK, port: int = 0, channel: str | None = None) -> None:
+        self.channel = channel or f"drillbench-remote-{uuid.uuid4().hex[:8]}"
+        self._server = _make_server(host, port, self.channel)
+        self.host, self.port = self._server.server_address[:2]
+        self._thread = threading.Thread(
+            target=self._server.serve_forever,
+            kwargs={"poll_interval": 0.05},
+            name=f"can-remote-server:{self.port}",
+            daemon=True,
+        )
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        """What clients pass as ``channel`` with ``interface='remote'``."""
+        return f"ws://{self.host}:{self.port}/"
+
+    def close(self) -> None:
+        """Stop serving; clients still connected are cut off when they next read."""
+        if self._thread.is_alive():
+            self._server.shutdown()
+            self._thread.join(5)
+        self._server.server_close()
+
+    def __enter__(self) -> RemoteServerThread:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class RemoteServerProcess:
+    """The loopback server in a child process (the default: its own GIL).
+
+    The child exits when this object is closed, when its stdin closes (the parent
+    died) or on SIGTERM.
+
+    Parameters
+    ----------
+    host : str
+        Loopback address to bind.
+    port : int
+        TCP port; 0 lets the kernel choose a free one.
+    start_timeout_s : float
+        How long to wait for the child to report its address, s.
+    """
+
+    def __init__(
+        self, host: str = LOOPBACK, port: int = 0, *, start_timeout_s: float = 20.0
+    ) -> None:
+        check_loopback(host)
+        self.channel = f"drillbench-remote-{uuid.uuid4().hex[:8]}"
+        cmd = [
+            sys.executable,
+            "-m",
+            "drivers.remote_server",
+            "--host",
+            host,
+            "--port",
+            str(port),
+            "--channel",
+            self.channel,
+        ]
+        env = dict(os.environ)
+        # The child must import drivers from the same tree as us.
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+        self._proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+        )
+        try:
+            info = self._read_address(start_timeout_s)
+        except BaseException:
+            self.close()
+            raise
+        self.host = info["host"]
+        self.port = int(info["port"])
+        self.pid = self._proc.pid
+
+    def _read_address(self, timeout_s: float) -> dict[str, Any]:
+        assert self._proc.stdout is not None
+        deadline = time.monotonic() + timeout_s
+        line = b""
+        while not line.endswith(b"\n"):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or self._proc.poll() is not None:
+                break
+            ready, _, _ = select.select([self._proc.stdout], [], [], remaining)
+            if ready:
+                chunk = os.read(self._proc.stdout.fileno(), 4096)
+                if not chunk:
+                    break
+                line += chunk
+        if not line.endswith(b"\n"):
+            err = b""
+            if self._proc.poll() is not None and self._proc.stderr is not None:
+                err = self._proc.stderr.read()
+            tail = err.decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
+            raise BusError(f"the remote CAN server did not start within {timeout_s} s: {tail[0]}")
+        return json.loads(line)
+
+    @property
+    def url(self) -> str:
+        """What clients pass as ``channel`` with ``interface='remote'``."""
+        return f"ws://{self.host}:{self.port}/"
+
+    def alive(self) -> bool:
+        """True while the server process runs."""
+        return self._proc.poll() is None
+
+    def close(self) -> None:
+        """Stop the server process (stdin closed, then SIGTERM, then SIGKILL)."""
+        proc = self._proc
+        if proc.stdin is not None and not proc.stdin.closed:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
+        for action in (None, proc.terminate, proc.kill):
+            if action is not None:
+                action()
+            try:
+                proc.wait(2.0)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
+
+    def __enter__(self) -> RemoteServerProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Serve until stdin closes; print ``{"host", "port", "pid"}`` once listening."""
+    parser = argparse.ArgumentParser(prog="python -m drivers.remote_server")
+    parser.add_argument("--host", default=LOOPBACK)
+    parser.add_argument("--port", type=int, default=0)
+    parser.add_argument("--channel", default="drillbench-remote")
+    args = parser.parse_args(argv)
+    server = RemoteServerThread(args.host, args.port, args.channel)
+    sys.stdout.write(json.dumps({"host": server.host, "port": server.port, "pid": os.getpid()}))
+    sys.stdout.write("\n")
+    sys.stdout.flush()
+    try:
+        while sys.stdin.buffer.read(4096):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
