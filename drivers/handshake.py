@@ -16,10 +16,12 @@ Lockstep (deterministic, faster than real time)
     :class:`~bench.errors.HandshakeTimeoutError` naming the node and the step.
 
 Realtime (wall clock, any controller that speaks the frames)
-    At deadline k the plant applies the newest valid command it holds to the period
-    just ended (so a controller that answers within the period gives the lockstep
-    result), sends step k, and sleeps.  No valid command for ``watchdog_s``: motor
-    torque zero and ``watchdog_tripped`` set, until valid commands return.
+    At deadline k the plant applies the newest valid command received before that
+    deadline to the period just ended (so a controller that answers within the period
+    gives the lockstep result; a command that arrives after the deadline counts from the
+    next period, never earlier), sends step k, and sleeps.  No valid command for
+    ``watchdog_s``: motor torque zero and ``watchdog_tripped`` set, until valid commands
+    return.
 
 Bad frames are counted per kind by the port and ignored; the roles add ``stale`` and
 ``repeated`` (sequence and alive counters), and latch ``cmd_fault`` in PLANT_MEAS when a
@@ -151,6 +153,8 @@ class StepRecord:
         Monotonic time the torque was chosen.
     command_rx_ns : int, optional
         Monotonic time the command applied was received (``None``: none yet).
+    deadline_ns : int, optional
+        Realtime: the scheduled deadline at which the torque was chosen.
     """
 
     step: int
@@ -160,6 +164,7 @@ class StepRecord:
     watchdog_tripped: bool
     decided_ns: int
     command_rx_ns: int | None
+    deadline_ns: int | None = None
 
 
 def _check_clock(clock: str) -> None:
@@ -244,7 +249,9 @@ class PlantRole(Role):
     def _on_command(self, frame: DecodedFrame, now_ns: int) -> None:
         raise NotImplementedError
 
-    def _record(self, torque: float, now_ns: int, rx_ns: int | None) -> None:
+    def _record(
+        self, torque: float, now_ns: int, rx_ns: int | None, deadline_ns: int | None = None
+    ) -> None:
         if self.on_step is not None:
             self.on_step(
                 StepRecord(
@@ -255,6 +262,7 @@ class PlantRole(Role):
                     self.watchdog_tripped,
                     now_ns,
                     rx_ns,
+                    deadline_ns,
                 )
             )
 
@@ -393,6 +401,7 @@ class RealtimePlant(PlantRole):
         self.last_valid_ns: int | None = None
         self.watchdog_trips = 0
         self._started_ns = 0
+        self._late: tuple[float, int] | None = None
 
     def _start(self, now_ns: int) -> None:
         self._started_ns = now_ns
@@ -406,20 +415,24 @@ class RealtimePlant(PlantRole):
 
     def on_wakeup(self, now_ns: int) -> None:
         periods = self.schedule.tick(now_ns)
-        self._watchdog(now_ns)
+        deadline = self.schedule.deadline_ns(self.schedule.index)
+        self._watchdog(deadline)
         have = self.last_valid_ns is not None and not self.watchdog_tripped
         torque = self.held_torque if have else 0.0
-        self._record(torque, now_ns, self.last_valid_ns)
+        self._record(torque, now_ns, self.last_valid_ns, deadline)
         self.output = self.plant.step(torque, periods * self.config.period_s)
         self.k += periods
+        if self._late is not None:  # arrived after the deadline: counts from now on
+            self._take(*self._late)
+            self._late = None
         if self.config.steps is not None and self.k >= self.config.steps:
             self.done = True
             return
         self._send_step()
 
-    def _watchdog(self, now_ns: int) -> None:
+    def _watchdog(self, deadline_ns: int) -> None:
         since = self.last_valid_ns if self.last_valid_ns is not None else self._started_ns
-        if not self.watchdog_tripped and now_ns - since > self.watchdog_ns:
+        if not self.watchdog_tripped and deadline_ns - since > self.watchdog_ns:
             self.watchdog_tripped = True
             self.watchdog_trips += 1
             # Resynchronise on whatever valid command comes next (a restarted controller).
@@ -428,7 +441,7 @@ class RealtimePlant(PlantRole):
             logger.warning(
                 "plant: watchdog tripped at step %d: no valid TORQUE_CMD for %.0f ms, "
                 "motor torque 0",
-                self.k, (now_ns - since) / 1e6,
+                self.k, (deadline_ns - since) / 1e6,
             )  # fmt: skip
 
     def _on_command(self, frame: DecodedFrame, now_ns: int) -> None:
@@ -452,8 +465,17 @@ class RealtimePlant(PlantRole):
         self._last_alive = v["alive"]
         self._last_echo = v["seq_echo"]
         self.commands_accepted += 1
-        self.held_torque = float(v["torque"]) if v["mode"] == MODE_TORQUE else 0.0
-        self.last_valid_ns = now_ns
+        torque = float(v["torque"]) if v["mode"] == MODE_TORQUE else 0.0
+        if now_ns >= self.schedule.next_deadline_ns:
+            # The loop is late for a deadline this command missed: applying it to the
+            # period that deadline closes would make the link faster than configured.
+            self._late = (torque, now_ns)
+        else:
+            self._take(torque, now_ns)
+
+    def _take(self, torque: float, rx_ns: int) -> None:
+        self.held_torque = torque
+        self.last_valid_ns = rx_ns
         if self.watchdog_tripped:
             self.watchdog_tripped = False
             logger.warning("plant: valid TORQUE_CMD again at step %d: watchdog cleared", self.k)
@@ -595,7 +617,7 @@ class ControllerRole(Role):
             if state in (NodeState.STOPPED, NodeState.FAULT):
                 logger.info("controller: plant %s, stopping", NodeState(state).name)
                 self.done = True
-            else:
+            elif state == NodeState.RUNNING:
                 self._plant_hb = (frame.values["step"], now_ns)
 
     def _estimate(self, now_ns: int) -> float | None:

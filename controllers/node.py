@@ -1,0 +1,161 @@
+"""The controller node: a control law on the bus, through the drivers' controller role.
+
+A thin adapter: it turns the measurement frames the role hands over into the
+:class:`~controllers.base.Measurement` the law declares it needs (the truth fields only
+for laws that need PLANT_TRUTH), and the law's torque into the command.  The bus I/O,
+the handshake and the timeouts are :mod:`drivers.handshake`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from bench.errors import BenchError
+from controllers.base import SURFACE, TRUTH, Controller, Measurement
+from drivers.bus import open_bus
+from drivers.codec import Codec
+from drivers.handshake import ControlLaw, ControllerConfig, ControllerRole, MeasurementFrame
+from drivers.impairments import LinkImpairments
+from drivers.link import Link
+from drivers.port import Port, Tap
+from drivers.runtime import NodeLoop
+
+logger = logging.getLogger(__name__)
+
+#: The link paths the controller's port applies by default: the bus shows what the
+#: plant measured; the controller sees it after the measurement path.
+DEFAULT_PATHS = ("measurement",)
+
+
+def needs_truth(controller: Controller) -> bool:
+    """Whether the law needs the simulation-only PLANT_TRUTH frame."""
+    return bool(controller.requires & (TRUTH - SURFACE))
+
+
+def control_law(controller: Controller) -> ControlLaw:
+    """``MeasurementFrame -> torque`` for ``controller`` (calls :meth:`Controller.step`)."""
+    truth = needs_truth(controller)
+
+    def law(frame: MeasurementFrame) -> float:
+        meas = Measurement(
+            frame.omega_td_rad_s,
+            frame.tau_td_nm,
+            frame.tau_motor_nm,
+            frame.omega_dh_rad_s if truth else math.nan,
+            frame.disturbance_nm if truth else math.nan,
+        )
+        return controller.step(meas, frame.t_s)
+
+    return law
+
+
+def controller_node(
+    port: Port,
+    controller: Controller,
+    *,
+    clock: str = "lockstep",
+    handshake_timeout_s: float | None = 2.0,
+    on_step: Callable[[MeasurementFrame, float], None] | None = None,
+    heartbeat_s: float = 0.1,
+    supervisor_timeout_s: float | None = None,
+) -> NodeLoop:
+    """The node loop of ``controller`` (its period is its context's)."""
+    config = ControllerConfig(
+        period_s=controller.context.period_s,
+        clock=clock,
+        needs_truth=needs_truth(controller),
+        handshake_timeout_s=handshake_timeout_s,
+    )
+    return NodeLoop(
+        ControllerRole(port, control_law(controller), config, on_step),
+        heartbeat_s=heartbeat_s,
+        supervisor_timeout_s=supervisor_timeout_s,
+    )
+
+
+def open_controller_port(
+    bus: str | Any,
+    *,
+    clock: str,
+    link: LinkImpairments | None = None,
+    paths: Sequence[str] = DEFAULT_PATHS,
+    node_offset: int = 0,
+    tap: Tap | None = None,
+) -> Port:
+    """A port for the controller: a bus from a config string (owned) or an open bus."""
+    codec = Codec(node_offset)
+    owned = isinstance(bus, str)
+    can_bus = open_bus(bus) if owned else bus
+    impaired = Link(link, codec, paths=paths, clock=clock) if link is not None else None
+    return Port(can_bus, codec, node="controller", link=impaired, tap=tap, own_bus=owned)
+
+
+def run_controller_node(
+    bus: str,
+    scenario: Any,
+    *,
+    clock: str = "lockstep",
+    link: LinkImpairments | None = None,
+    paths: Sequence[str] = DEFAULT_PATHS,
+    node_offset: int = 0,
+    on_step: Callable[[MeasurementFrame, float], None] | None = None,
+    tap: Tap | None = None,
+    handshake_timeout_s: float | None = 2.0,
+) -> ControllerRole:
+    """Open the bus, run the scenario's controller until the plant stops, close the bus."""
+    from bench.simulate import build_controller
+
+    controller = build_controller(scenario)
+    port = open_controller_port(
+        bus,
+        clock=clock,
+        link=scenario.link if link is None else link,
+        paths=paths,
+        node_offset=node_offset,
+        tap=tap,
+    )
+    with port:
+        loop = controller_node(
+            port,
+            controller,
+            clock=clock,
+            handshake_timeout_s=handshake_timeout_s,
+            on_step=on_step,
+        )
+        role = loop.run()
+    assert isinstance(role, ControllerRole)
+    return role
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m controllers.node SCENARIO --bus SPEC [--controller NAME]``."""
+    from bench.config import load_scenario
+
+    parser = argparse.ArgumentParser(prog="python -m controllers.node", description=__doc__)
+    parser.add_argument("scenario")
+    parser.add_argument("--bus", required=True, help="bus config string (remote:HOST:PORT, …)")
+    parser.add_argument("--controller", help="controller name (default: the scenario's)")
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--node-offset", type=int, default=0)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.controller:
+            scenario = scenario.with_controller(args.controller)
+        run_controller_node(args.bus, scenario, clock=args.clock, node_offset=args.node_offset)
+    except BenchError as err:
+        sys.stderr.write(f"controller node: {err}\n")
+        return err.exit_code
+    except KeyboardInterrupt:
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,161 @@
+"""End to end between two processes: plant and controller nodes on one bus.
+
+Over python-can-remote (the bench starts the loopback server) and, marked ``vcan``,
+over a real SocketCAN vcan0.  The fake nodes (``fake_nodes.py``) make every torque
+name the step that produced it, so the plant's records show the latency, the drops and
+the quantisation the link applied.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+
+import pytest
+
+from drivers.impairments import LinkImpairments, PathImpairment
+from tests.drivers.fake_nodes import (
+    START_TIMEOUT_S,
+    bench,
+    fake_omega,
+)
+
+BUSES = ["remote", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)]
+PERIOD = 0.01
+RESULT_TIMEOUT_S = 120.0
+
+
+def _run_lockstep(
+    bus, link, steps, law="ramp", plant_paths=("command",), ctrl_paths=("measurement",)
+):
+    plant_cfg = {
+        "period_s": PERIOD,
+        "steps": steps,
+        "clock": "lockstep",
+        "handshake_timeout_s": 20.0,
+    }
+    ctrl_cfg = {"period_s": PERIOD, "clock": "lockstep", "handshake_timeout_s": 20.0}
+    with bench(bus) as b:
+        plant = b.spawn("plant", role="plant", config=plant_cfg, link=link, paths=plant_paths)
+        ctrl = b.spawn(
+            "controller", role="controller", config=ctrl_cfg, law=law, link=link, paths=ctrl_paths
+        )
+        b.supervisor.wait_ready(timeout_s=START_TIMEOUT_S)
+        b.supervisor.start()
+        p = plant.result(RESULT_TIMEOUT_S)
+        c = ctrl.result(RESULT_TIMEOUT_S)
+    assert p["ok"], p.get("trace")
+    assert c["ok"], c.get("trace")
+    return p, c
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_lockstep_latency_and_quantisation_are_exact(bus):
+    # command: 50 ms at a 10 ms period is exactly 5 steps, torque on a 5 N·m grid;
+    # measurement: 20 ms (2 steps), speeds on a 0.01 rad/s grid.
+    link = LinkImpairments(
+        command=PathImpairment(latency_s=0.05, torque_lsb_nm=5.0),
+        measurement=PathImpairment(latency_s=0.02, speed_lsb_rad_s=0.01),
+        seed=3,
+    )
+    steps = 400
+    p, c = _run_lockstep(bus, link, steps, law="ramp_offset")
+    records = p["records"]
+    assert [r[0] for r in records] == list(range(steps))
+    assert p["faults"] == {} and c["faults"] == {}
+    for step, torque, *_ in records:
+        assert torque / 5.0 == round(torque / 5.0), f"step {step}: {torque} not on the 5 N·m grid"
+        if step < 5:
+            assert torque == 0.0  # nothing released yet: the command path holds zero
+        else:
+            origin = step - 5  # law: 10·k + 3.3, on the 5 N·m grid: 10·k + 5
+            assert torque == pytest.approx(10.0 * origin + 5.0, abs=1e-9), step
+    for step, omega, _, _ in c["seen"]:
+        origin = max(step - 2, 0)  # before the first release the path holds sample 0
+        expected = 0.01 * round(round(fake_omega(origin), 3) / 0.01)
+        assert omega == pytest.approx(expected, abs=1e-9), step
+        assert abs(omega / 0.01 - round(omega / 0.01)) < 1e-6
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_lockstep_drop_rate_within_statistical_bounds(bus):
+    p_drop, steps = 0.2, 2000
+    link = LinkImpairments(command=PathImpairment(drop_probability=p_drop), seed=11)
+    p, _ = _run_lockstep(bus, link, steps)
+    # A dropped command leaves the previous one held, so step k applies 10·k or less.
+    held = [r for r in p["records"] if r[1] != pytest.approx(10.0 * r[0])]
+    assert all(r[1] < 10.0 * r[0] for r in held)
+    dropped = len(held)
+    sigma = math.sqrt(steps * p_drop * (1 - p_drop))
+    assert abs(dropped - steps * p_drop) < 4.5 * sigma, dropped
+    assert dropped == p["link"]["TORQUE_CMD"]["dropped"]
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_realtime_latency_is_the_configured_one_within_one_period(bus):
+    latency = 0.05
+    link = LinkImpairments(command=PathImpairment(latency_s=latency))
+    steps = 300
+    plant_cfg = {"period_s": PERIOD, "steps": steps, "clock": "realtime", "watchdog_s": 0.5}
+    ctrl_cfg = {"period_s": PERIOD, "clock": "realtime", "handshake_timeout_s": 20.0}
+    with bench(bus, clock="realtime") as b:
+        plant = b.spawn("plant", role="plant", config=plant_cfg, link=link, paths=["command"])
+        ctrl = b.spawn("controller", role="controller", config=ctrl_cfg, law="ramp")
+        b.supervisor.wait_ready(timeout_s=START_TIMEOUT_S)
+        b.supervisor.start()
+        p = plant.result(RESULT_TIMEOUT_S)
+        c = ctrl.result(RESULT_TIMEOUT_S)
+    assert p["ok"], p.get("trace")
+    assert c["ok"], c.get("trace")
+    # The torque applied over step j came from the measurement of step torque/10.
+    lags = [(r[0] - r[1] / 10.0) * PERIOD for r in p["records"] if r[1] > 0]
+    assert len(lags) > steps // 2
+    assert min(lags) >= latency - 1e-9  # never earlier than the link allows
+    median = statistics.median(lags)
+    assert latency - 1e-9 <= median <= latency + PERIOD + 1e-9, median
+    within = sum(latency - 1e-9 <= lag <= latency + PERIOD + 1e-9 for lag in lags) / len(lags)
+    assert within >= 0.9, f"{within:.0%} of steps within one period of {latency} s"
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_watchdog_zeroes_torque_when_the_controller_dies_and_recovers(bus):
+    watchdog, steps = 0.1, 400
+    plant_cfg = {"period_s": PERIOD, "steps": steps, "clock": "realtime", "watchdog_s": watchdog}
+    ctrl_cfg = {"period_s": PERIOD, "clock": "realtime", "handshake_timeout_s": 20.0}
+
+    def is_cmd(f):
+        return f.name == "TORQUE_CMD"
+
+    with bench(bus, clock="realtime") as b:
+        plant = b.spawn("plant", role="plant", config=plant_cfg)
+        first = b.spawn("controller", role="controller", config=ctrl_cfg, law="constant")
+        b.supervisor.wait_ready(timeout_s=START_TIMEOUT_S)
+        b.supervisor.start()
+        b.wait_frames(is_cmd, count=50)
+        first.kill()
+        killed_ns = time.monotonic_ns()
+        b.wait_frames(lambda f: f.name == "PLANT_MEAS" and f.values["watchdog_tripped"] == 1)
+        # A new controller: valid commands return, the watchdog clears.
+        b.spawn("controller2", role="controller", config=ctrl_cfg, law="constant")
+        b.wait_frames(lambda f: f.name == "PLANT_MEAS" and f.values["watchdog_tripped"] == 0)
+        p = plant.result(RESULT_TIMEOUT_S)
+    assert p["ok"], p.get("trace")
+    records = p["records"]
+    before = [r for r in records if r[3] < killed_ns]
+    assert before and before[-1][1] == 1000.0 and not before[-1][2]
+    after = [r for r in records if r[3] >= killed_ns]
+    zero = next(i for i, r in enumerate(after) if r[1] == 0.0)
+    _, _, tripped, decided_ns, last_rx_ns, deadline_ns = after[zero]
+    assert tripped
+    # The deadline that zeroed the torque is at most watchdog + one period after the
+    # last valid command, and the tick ran within its period.
+    assert deadline_ns - last_rx_ns <= (watchdog + PERIOD) * 1e9, (deadline_ns - last_rx_ns) / 1e6
+    assert deadline_ns - killed_ns <= (watchdog + PERIOD) * 1e9
+    assert decided_ns - deadline_ns < PERIOD * 1e9
+    # Zero until valid commands return, then the torque again, watchdog cleared.
+    tail = after[zero:]
+    recovered = next(i for i, r in enumerate(tail) if not r[2])
+    assert all(r[1] == 0.0 for r in tail[:recovered])
+    assert all(r[1] == 1000.0 for r in tail[recovered:])
+    assert p["trips"] == 1
