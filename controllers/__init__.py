@@ -21,6 +21,7 @@ from controllers.base import (
 CONTROLLERS: Mapping[str, str] = {
     "open_loop": "controllers.open_loop:OpenLoop",
     "stiff_pi": "controllers.stiff_pi:StiffPI",
+    "recursive": "controllers.recursive:Recursive",
 }
 
 __all__ = [

@@ -1,0 +1,526 @@
+"""Boundary states of the string from its model: the recursive observer and predictors.
+
+Paper §VII ("recursive boundary-state observer", Lemma 1 and eqs 54-65), for the
+lossless sections of DESIGN.md §3 with the lumped disturbance d at the BHA (paper eqs
+11-28).  Everything is sampled at the control period h; a section's transport time
+``t_i`` is ``tau_i = t_i/h`` samples (a real number: fractional delays are read by linear
+interpolation between the two neighbouring samples).
+
+Notation (0-based sections ``i = 0 … N−1``, top to bottom; the paper's are 1-based)
+-------------------------------------------------------------------------------
+* ``down[i](t) = α^i(t, x_i)``: the downgoing invariant *entering* section i at its top
+  (``down[0] = α¹(t, 0) = 2ω_TD − β¹(t, 0)``, what the top drive launches);
+* ``up[i](t) = β^i(t, x_{i+1})``: the upgoing invariant *entering* section i at its
+  bottom (``up[N−1] = β^N(t, L) = 2ω_DH − α^N(t, L)``, eq 23);
+* transport (eqs 54-55): ``α^i(t, x_{i+1}) = down[i](t − t_i)`` and
+  ``β^i(t, x_i) = up[i](t − t_i)``;
+* junction i→i+1 (eqs 19-20 with the coefficients of DESIGN.md §3, ``Z = ζ_{i+1}/ζ_i``):
+  ``down[i+1](t) = a1·down[i](t − t_i) + a2·up[i+1](t − t_{i+1})`` and
+  ``up[i](t) = a3·down[i](t − t_i) + a4·up[i+1](t − t_{i+1})``;
+* BHA (eq 25): ``I_BHA ω̇_DH = ζ_N (α^N(t, L) − ω_DH) − d``.
+
+Where this departs from the print
+---------------------------------
+* Eq 16 prints ``c = sqrt(ρ/J)`` and eq 21 an inverted ``Z``; we use ``c = sqrt(G/ρ)``,
+  ``ζ = J·sqrt(Gρ)`` and ``Z = ζ_{i+1}/ζ_i`` (DESIGN.md §3), so ``a4 = 2Z/(1+Z)``.
+* Lemma 1 (eqs 56-57) is used as the *sideways* inversion of each junction: from the
+  top of section i (``α^i`` and ``β^i`` at ``x_i``, both known) the bottom of the section
+  is ``α^i(t, x_{i+1}) = α^i(t − t_i, x_i)`` and ``β^i(t, x_{i+1}) = β^i(t + t_i, x_i)``,
+  and the junction gives ``β^{i+1}(t, x_{i+1}) = (β^i(t, x_{i+1}) − a3·α^i(t, x_{i+1}))/a4``
+  and ``α^{i+1} = a1·α^i + a2·β^{i+1}``.  Eq 57 as printed mixes the time shifts of the two
+  terms; this is its form derived from the characteristics.  Each section adds its
+  transport time to the latency of the estimate (the whole string: ``t_tot``).
+* The predictors (eqs 59-65, partly garbled in the print) are not written as nested
+  case distinctions: they *are* the model run forward from the latest estimated state
+  over the horizon, and since that model is linear and time-invariant, the prediction
+  of any boundary value at a fixed offset is a fixed linear functional of the state
+  (recorded boundary histories, ω_DH, the recorded top input ``down[0]`` and the constant
+  d).  :class:`LinearPredictor` computes those functionals once, by running the model
+  on unit vectors (a "symbolic" simulation), and applies them with one matrix product per
+  step.  Eq 65's exponential integral for ω_DH is replaced by the trapezoidal rule
+  (the plant's own BHA integrator), which is what the sampled model needs.
+* Eq 58 gives ``β¹(t, 0)`` from ``ω̇_TD`` and u.  Here the pipe torque at the top is the
+  exact mean over two periods, ``τ̄(t_{k−1}) = (u_{k−2} + u_{k−1})/2 − I_TD (ω_k − ω_{k−2})/(2h)``
+  (the top-drive ODE integrated over [t_{k−2}, t_k] with the zero-order-hold torque),
+  then low-pass filtered with ω_TD (same filter, so the relation stays consistent).  The
+  filter's group delay at DC is counted in the estimate's latency (:attr:`latency_s`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.errors import ConfigError
+from plant_emulator.params import StringParams
+
+
+@dataclass(frozen=True)
+class CharacteristicModel:
+    """The string as the model-based controllers see it, sampled at the control period.
+
+    Parameters
+    ----------
+    period_s : float
+        Control period h, s.
+    zeta_nms : tuple of float
+        Characteristic impedance of each section, N·m·s/rad.
+    delay_steps : tuple of float
+        Transport time of each section in periods, ``t_i/h`` (each at least 1).
+    junctions : tuple of (a1, a2, a3, a4)
+        Junction coefficients between section i and i+1 (DESIGN.md §3).
+    top_drive_inertia_kgm2, bha_inertia_kgm2 : float
+        I_TD and I_BHA, kg·m².
+    viscous_nms : float
+        The string's viscous damping lumped as a torque per unit speed, ``k_t·Σ J ρ l``,
+        N·m·s/rad (the viscous part of the paper's d, eq 10).
+    """
+
+    period_s: float
+    zeta_nms: tuple[float, ...]
+    delay_steps: tuple[float, ...]
+    junctions: tuple[tuple[float, float, float, float], ...]
+    top_drive_inertia_kgm2: float
+    bha_inertia_kgm2: float
+    viscous_nms: float
+
+    @classmethod
+    def of(cls, string: StringParams, period_s: float) -> CharacteristicModel:
+        """Build the sampled model of ``string`` for the control period ``period_s``."""
+        zeta = tuple(s.impedance_nms for s in string.sections)
+        delays = tuple(s.transport_time_s / period_s for s in string.sections)
+        for i, tau in enumerate(delays):
+            if tau < 1.0:
+                raise ConfigError(
+                    f"section {i} transport time {tau * period_s:.4g} s is shorter than the "
+                    f"control period {period_s:.4g} s: the boundary-state model needs each "
+                    f"section to hold at least one period of travel"
+                )
+        junctions = []
+        for z_top, z_bottom in itertools.pairwise(zeta):
+            z = z_bottom / z_top
+            junctions.append((2 / (1 + z), (z - 1) / (1 + z), (1 - z) / (1 + z), 2 * z / (1 + z)))
+        inertia = sum(s.inertia_per_length_kgm * s.length_m for s in string.sections)
+        return cls(
+            period_s=period_s,
+            zeta_nms=zeta,
+            delay_steps=delays,
+            junctions=tuple(junctions),
+            top_drive_inertia_kgm2=string.top_drive_inertia_kgm2,
+            bha_inertia_kgm2=string.bha_inertia_kgm2,
+            viscous_nms=string.damping_per_s * inertia,
+        )
+
+    @property
+    def sections(self) -> int:
+        """Number of sections N."""
+        return len(self.zeta_nms)
+
+    @property
+    def bha_rate_per_s(self) -> float:
+        """ζ_N/I_BHA, 1/s: the rate at which the BHA follows ``α^N(L)`` (paper's ``a_1^N``)."""
+        return self.zeta_nms[-1] / self.bha_inertia_kgm2
+
+    @property
+    def total_delay_steps(self) -> float:
+        """Top-to-bit transport time in periods, ``t_tot/h``."""
+        return sum(self.delay_steps)
+
+    @property
+    def total_transport_s(self) -> float:
+        """Top-to-bit transport time t_tot, s."""
+        return self.total_delay_steps * self.period_s
+
+    def partial_delay_steps(self, i: int) -> float:
+        """Travel time from the top to the bottom of section i, in periods (``T_i/h``)."""
+        return sum(self.delay_steps[: i + 1])
+
+
+class History:
+    """A ring buffer of one sampled signal, indexed by the control step.
+
+    The samples ``newest − capacity + 1 … newest`` are kept; before the first push the
+    signal is zero (the string starts at rest).  Every sample is written twice (at
+    ``j mod n`` and ``j mod n + n``) so any window of up to ``capacity`` samples is one
+    contiguous view.
+
+    Parameters
+    ----------
+    capacity : int
+        Number of samples kept.
+    """
+
+    __slots__ = ("_buf", "_n", "newest")
+
+    def __init__(self, capacity: int) -> None:
+        self._n = int(capacity)
+        self._buf = np.zeros(2 * self._n)
+        #: Step index of the newest sample (−1: nothing pushed yet).
+        self.newest = -1
+
+    def push(self, value: float) -> None:
+        """Append the sample of step ``newest + 1``."""
+        self.newest += 1
+        pos = self.newest % self._n
+        self._buf[pos] = value
+        self._buf[pos + self._n] = value
+
+    def at(self, j: int) -> float:
+        """Sample of step ``j`` (zero before step 0)."""
+        if j < 0:
+            return 0.0
+        if not self.newest - self._n < j <= self.newest:
+            raise IndexError(f"step {j} outside the kept window ending at {self.newest}")
+        return float(self._buf[j % self._n])
+
+    def read(self, position: float) -> float:
+        """Value at a fractional step ``position`` (linear interpolation)."""
+        j = math.floor(position)
+        f = position - j
+        if f == 0.0:
+            return self.at(j)
+        return (1.0 - f) * self.at(j) + f * self.at(j + 1)
+
+    def window(self, end: int, count: int) -> np.ndarray:
+        """Samples of steps ``end − count + 1 … end``, oldest first (a read-only view)."""
+        start = end - count + 1
+        if start <= self.newest - self._n or end > self.newest or count > self._n:
+            raise IndexError(f"window {start}..{end} outside the kept samples")
+        if start < 0:
+            # before step 0 the string was at rest
+            out = np.zeros(count)
+            if end >= 0:
+                out[-(end + 1) :] = self._buf[: end + 1]
+            return out
+        pos = start % self._n
+        view = self._buf[pos : pos + count]
+        view.flags.writeable = False
+        return view
+
+
+class BoundaryHistories:
+    """Recorded boundary invariants ``down[i]``, ``up[i]`` and ω_DH (see the module notes).
+
+    Parameters
+    ----------
+    model : CharacteristicModel
+        The sampled string.
+    capacity : int
+        Samples kept per signal.
+    """
+
+    def __init__(self, model: CharacteristicModel, capacity: int) -> None:
+        n = model.sections
+        self.down = [History(capacity) for _ in range(n)]
+        self.up = [History(capacity) for _ in range(n)]
+        self.omega_dh = History(capacity)
+
+
+def _reconstruct_lower(model: CharacteristicModel, hist: BoundaryHistories, k: int) -> None:
+    """Junction equations at step k: ``down[i+1][k]`` and ``up[i][k]`` from delayed reads."""
+    tau = model.delay_steps
+    for i, (a1, a2, a3, a4) in enumerate(model.junctions):
+        a_out = hist.down[i].read(k - tau[i])
+        b_in = hist.up[i + 1].read(k - tau[i + 1])
+        hist.down[i + 1].push(a1 * a_out + a2 * b_in)
+        hist.up[i].push(a3 * a_out + a4 * b_in)
+
+
+def reconstruct_from_bottom(
+    model: CharacteristicModel, hist: BoundaryHistories, alpha_top: float, omega_dh: float
+) -> None:
+    """State-feedback reconstruction of step k = ``hist.down[0].newest + 1``.
+
+    The top drive's launched invariant ``α¹(t,0) = ω_TD + τ_TD/ζ₁`` is measured, the
+    downhole speed comes from the truth frame; the boundary states in between follow from
+    transport and the junctions (eqs 54, 59), and ``β^N(L) = 2ω_DH − α^N(L)`` (eq 23) closes
+    the bottom.  Errors of the initial histories die out with the collar's round trip
+    (each trip multiplies them by ``−a2``).
+    """
+    hist.down[0].push(alpha_top)
+    k = hist.down[0].newest
+    _reconstruct_lower(model, hist, k)
+    alpha_bottom = hist.down[-1].read(k - model.delay_steps[-1])
+    hist.up[-1].push(2.0 * omega_dh - alpha_bottom)
+    hist.omega_dh.push(omega_dh)
+
+
+@dataclass(frozen=True)
+class PredictorOutput:
+    """One value the predictor returns: ``signal`` of ``section`` at ``offset_steps``.
+
+    Parameters
+    ----------
+    signal : str
+        ``"omega_dh"``, ``"down"`` or ``"up"``.
+    section : int
+        Section index (ignored for ``omega_dh``).
+    offset_steps : float
+        Time of the value relative to the state's step e, in periods (≥ 0 for ω_DH).
+    """
+
+    signal: str
+    section: int
+    offset_steps: float
+
+
+class LinearPredictor:
+    """Predictions of boundary values as fixed linear functionals of the recorded state.
+
+    The state at step e is ``ω_DH[e]``, the histories of ``down[i]`` and ``up[i]`` ending at
+    e (``down[0]`` ending at ``e + lead_steps``: the top input recorded after e), and a
+    disturbance d held constant over the horizon.  Beyond the last recorded top input the
+    input is held.  The model is run once on unit vectors at construction (see the module
+    notes), so :meth:`predict` is a single matrix product.
+
+    Parameters
+    ----------
+    model : CharacteristicModel
+        The sampled string.
+    outputs : sequence of PredictorOutput
+        The values wanted.
+    lead_steps : int
+        Recorded top-input samples after the state's step.
+    """
+
+    def __init__(
+        self, model: CharacteristicModel, outputs: Sequence[PredictorOutput], lead_steps: int
+    ) -> None:
+        self.model = model
+        self.outputs = tuple(outputs)
+        self.lead_steps = int(lead_steps)
+        n = model.sections
+        tau = model.delay_steps
+        self.hist_len = [math.floor(t) + 2 for t in tau]
+        self.down_len = [self.hist_len[0] + self.lead_steps, *self.hist_len[1:]]
+        horizon = max(
+            math.ceil(o.offset_steps) + 1 for o in self.outputs
+        )  # steps simulated after e
+        self.horizon_steps = max(horizon, 1)
+        # basis layout: [ω_e | down[0..N-1] windows | up[0..N-1] windows | d]
+        sizes = [1, *self.down_len, *self.hist_len, 1]
+        self._offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        nb = int(self._offsets[-1])
+        self.basis_size = nb
+        eye = np.eye(nb)
+        down: list[dict[int, np.ndarray]] = [{} for _ in range(n)]
+        up: list[dict[int, np.ndarray]] = [{} for _ in range(n)]
+        for i in range(n):
+            base_d = self._offsets[1 + i]
+            end_d = self.lead_steps if i == 0 else 0
+            for m, j in enumerate(range(end_d - self.down_len[i] + 1, end_d + 1)):
+                down[i][j] = eye[base_d + m]
+            base_u = self._offsets[1 + n + i]
+            for m, j in enumerate(range(-self.hist_len[i] + 1, 1)):
+                up[i][j] = eye[base_u + m]
+        omega = {0: eye[0]}
+        d_vec = eye[nb - 1]
+
+        def read(sig: dict, pos: float) -> np.ndarray:
+            j = math.floor(pos)
+            f = pos - j
+            if f == 0.0:
+                return sig[j]
+            return (1.0 - f) * sig[j] + f * sig[j + 1]
+
+        h = model.period_s
+        c = 0.5 * model.bha_rate_per_s * h
+        top_last = down[0][self.lead_steps]
+        for j in range(1, self.horizon_steps + 2):
+            if j > self.lead_steps:
+                down[0][j] = top_last
+        for j in range(1, self.horizon_steps + 1):
+            for i, (a1, a2, a3, a4) in enumerate(model.junctions):
+                a_out = read(down[i], j - tau[i])
+                b_in = read(up[i + 1], j - tau[i + 1])
+                down[i + 1][j] = a1 * a_out + a2 * b_in
+                up[i][j] = a3 * a_out + a4 * b_in
+            a_now = read(down[-1], j - tau[-1])
+            a_before = read(down[-1], j - 1 - tau[-1])
+            omega[j] = (
+                (1.0 - c) * omega[j - 1]
+                + c * (a_before + a_now)
+                - (h / model.bha_inertia_kgm2) * d_vec
+            ) / (1.0 + c)
+            up[-1][j] = 2.0 * omega[j] - a_now
+        rows = []
+        for o in self.outputs:
+            if o.signal == "omega_dh":
+                if o.offset_steps < 0:
+                    raise ValueError("omega_dh can only be predicted forward of the state")
+                rows.append(read(omega, o.offset_steps))
+            elif o.signal == "down":
+                rows.append(read(down[o.section], o.offset_steps))
+            elif o.signal == "up":
+                rows.append(read(up[o.section], o.offset_steps))
+            else:
+                raise ValueError(f"unknown predictor signal {o.signal!r}")
+        self.weights = np.array(rows)
+        self.weights.setflags(write=False)
+        #: Sensitivity of each output to the constant disturbance d, per N·m.
+        self.d_weights = self.weights[:, -1].copy()
+        self._w_state = np.ascontiguousarray(self.weights[:, :-1])
+
+    def state_vector(self, hist: BoundaryHistories, e: int) -> np.ndarray:
+        """The recorded state at step e, in the basis layout (without d)."""
+        parts = [np.array([hist.omega_dh.at(e)])]
+        for i, h in enumerate(hist.down):
+            end = e + self.lead_steps if i == 0 else e
+            parts.append(h.window(end, self.down_len[i]))
+        for i, h in enumerate(hist.up):
+            parts.append(h.window(e, self.hist_len[i]))
+        return np.concatenate(parts)
+
+    def predict(self, hist: BoundaryHistories, e: int, d_nm: float) -> np.ndarray:
+        """The outputs for the state at step e and the constant disturbance ``d_nm``."""
+        return self._w_state @ self.state_vector(hist, e) + self.d_weights * d_nm
+
+
+class LowPass2:
+    """Second-order Butterworth low-pass, discretised by the bilinear transform.
+
+    Explicit state (transposed direct form II).  Its group delay at DC,
+    ``√2/(2π f_c)``, is reported as :attr:`delay_s` (for smooth signals the filter acts as
+    that delay).
+
+    Parameters
+    ----------
+    cutoff_hz : float
+        −3 dB frequency, Hz (prewarped).
+    period_s : float
+        Sample period, s.
+    """
+
+    __slots__ = ("_a1", "_a2", "_b0", "_b1", "_b2", "_s1", "_s2", "delay_s", "started")
+
+    def __init__(self, cutoff_hz: float, period_s: float) -> None:
+        if not 0 < cutoff_hz < 0.5 / period_s:
+            raise ConfigError(
+                f"cutoff {cutoff_hz!r} Hz must lie between 0 and the Nyquist frequency "
+                f"{0.5 / period_s:g} Hz"
+            )
+        k = math.tan(math.pi * cutoff_hz * period_s)
+        q = math.sqrt(2.0)
+        norm = 1.0 / (1.0 + q * k + k * k)
+        self._b0 = k * k * norm
+        self._b1 = 2.0 * self._b0
+        self._b2 = self._b0
+        self._a1 = 2.0 * (k * k - 1.0) * norm
+        self._a2 = (1.0 - q * k + k * k) * norm
+        self._s1 = 0.0
+        self._s2 = 0.0
+        self.delay_s = q / (2.0 * math.pi * cutoff_hz)
+        self.started = False
+
+    def reset(self, value: float) -> None:
+        """Set the state to the steady state of a constant input ``value``."""
+        # steady state of DF2T: y = x = value; s1 = value - b0 x, s2 = b2 x - a2 y
+        self._s1 = value * (1.0 - self._b0)
+        self._s2 = value * (self._b2 - self._a2)
+        self.started = True
+
+    def step(self, x: float) -> float:
+        """Filter one sample and return the output."""
+        if not self.started:
+            self.reset(x)
+        y = self._b0 * x + self._s1
+        self._s1 = self._b1 * x - self._a1 * y + self._s2
+        self._s2 = self._b2 * x - self._a2 * y
+        return y
+
+
+class BoundaryObserver:
+    """The recursive boundary-state observer (Lemma 1) driven by ω_TD and the motor torque.
+
+    At each step k it takes ``ω_TD(t_k)`` and the motor torque applied over
+    ``[t_{k−1}, t_k]`` and extends the boundary histories: the top (``down[0]``, ``β¹(·,0)``)
+    at step k−1 from eq 58 (two-period mean torque, see the module notes), low-pass
+    filtered; then section by section the sideways junction inversion, each section one
+    transport time later.  The lowest available ω_DH lags the present by
+    :attr:`state_lag_steps` periods; adding the filter's delay gives :attr:`latency_s`.
+
+    Parameters
+    ----------
+    model : CharacteristicModel
+        The sampled string.
+    cutoff_hz : float
+        Cutoff of the low-pass on the top-drive speed and the estimated pipe torque, Hz.
+    capacity : int
+        Samples kept per history (at least the predictor's needs).
+    """
+
+    def __init__(self, model: CharacteristicModel, cutoff_hz: float, capacity: int) -> None:
+        self.model = model
+        n = model.sections
+        self.hist = BoundaryHistories(model, capacity)
+        #: β^i(t, x_i): upgoing invariant at the top of each section.
+        self.up_top = [History(capacity) for _ in range(n)]
+        self._lp_omega = LowPass2(cutoff_hz, model.period_s)
+        self._lp_tau = LowPass2(cutoff_hz, model.period_s)
+        self._omega = [0.0, 0.0]  # ω_TD at k−2, k−1
+        self._u_prev = 0.0  # motor torque over [t_{k−2}, t_{k−1}]
+        self._k = -1
+        # lags (in steps behind the newest top sample) at which each level is complete
+        lags = [0]
+        for tau in model.delay_steps:
+            lags.append(lags[-1] + math.ceil(tau))
+        self._lags = lags
+        #: Steps between the newest measurement and the newest complete ω_DH estimate.
+        self.state_lag_steps = 1 + lags[-1]
+        #: Delay of the ω_DH estimate behind the present, s (transport, sampling, filter).
+        self.latency_s = self.state_lag_steps * model.period_s + self._lp_omega.delay_s
+        self.filter_delay_s = self._lp_omega.delay_s
+
+    @property
+    def newest_state_step(self) -> int:
+        """Step index e of the newest complete lower state (ω_DH and the histories)."""
+        return self.hist.omega_dh.newest
+
+    def step(self, omega_td_rad_s: float, tau_motor_nm: float) -> None:
+        """Take the measurements of one control step (see the class docstring)."""
+        m = self.model
+        self._k += 1
+        w_km2, w_km1 = self._omega
+        self._omega = [w_km1, omega_td_rad_s]
+        u_prev = self._u_prev
+        self._u_prev = tau_motor_nm
+        if self._k == 0:
+            self._omega = [omega_td_rad_s, omega_td_rad_s]
+            return  # the top sample of step k−1 needs ω_TD at k−2, k−1 and k
+        if self._k == 1:
+            w_km2 = w_km1
+            u_prev = tau_motor_nm
+        # mean pipe torque over [t_{k−2}, t_k], centred on t_{k−1} (eq 58, integrated)
+        tau_mean = 0.5 * (u_prev + tau_motor_nm) - m.top_drive_inertia_kgm2 * (
+            omega_td_rad_s - w_km2
+        ) / (2.0 * m.period_s)
+        w = self._lp_omega.step(w_km1)
+        tq = self._lp_tau.step(tau_mean)
+        z1 = m.zeta_nms[0]
+        self.hist.down[0].push(w + tq / z1)
+        self.up_top[0].push(w - tq / z1)
+        top = self.hist.down[0].newest  # step k − 1
+        tau = m.delay_steps
+        for i in range(m.sections):
+            j = top - self._lags[i + 1]  # the step completed now at the bottom of section i
+            if j < 0:
+                continue  # before step 0 the string is at rest (the histories read zero)
+            # bottom of section i: α left the top t_i earlier, β will reach the top t_i later
+            beta_bottom = self.up_top[i].read(j + tau[i])
+            alpha_bottom = self.hist.down[i].read(j - tau[i])
+            self.hist.up[i].push(beta_bottom)
+            if i + 1 < m.sections:
+                a1, a2, a3, a4 = m.junctions[i]
+                beta_next = (beta_bottom - a3 * alpha_bottom) / a4
+                self.up_top[i + 1].push(beta_next)
+                self.hist.down[i + 1].push(a1 * alpha_bottom + a2 * beta_next)
+            else:
+                self.hist.omega_dh.push(0.5 * (alpha_bottom + beta_bottom))
+
+    def omega_dh_estimate(self) -> float:
+        """Newest ω_DH estimate, rad/s (of the time ``t_k − latency_s``)."""
+        return self.hist.omega_dh.at(self.hist.omega_dh.newest)

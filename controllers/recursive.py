@@ -1,0 +1,299 @@
+"""Recursive dynamics interconnection law with predictors (paper §V-VII, eqs 48-53).
+
+Design (our derivation from the characteristics; notation of :mod:`controllers.observer`)
+---------------------------------------------------------------------------------------
+Each subsystem gets a *virtual input* that makes its output follow the virtual input of
+the next one, from the bottom up:
+
+* **BHA target (eq 48).**  ``I_BHA ω̇_DH = ζ_N(α^N(L) − ω_DH) − d``; with
+  ``a = ζ_N/I_BHA`` the BHA follows ``ω_ref`` with ``ė = −(a + K_D)e`` if
+  ``α^N(t, L) = V_{N+1}(t) = ω_ref + (ω̇_ref − K_D(ω_DH − ω_ref) + d/I_BHA)/a``.
+  (The paper writes ``a·α^N`` as the virtual input; same law.)  The disturbance part
+  ``d/I_BHA`` is eq 51.
+* **Sections (eq 49).**  The downgoing invariant launched into section i reaches its
+  bottom ``t_i`` later and is transmitted with ``a1`` while the junction adds
+  ``a2·β^{i+1}``, so the section's virtual input is
+  ``V_i(t) = (V_{i+1}(t + t_i) − a2·β^{i+1}(t + t_i, x_i))/a1``, down to
+  ``V_1(t)``: the ``α¹(t, 0)`` the top drive must launch.  It needs ω_DH at ``t + t_tot``
+  and the upgoing invariants at the junctions ``t + T_i`` ahead: the **predictors**
+  (:class:`~controllers.observer.LinearPredictor`), run from the reconstructed boundary
+  states.
+* **Top drive (eq 50).**  ``α¹(t, 0) = 2ω_TD − β¹(t, 0)`` follows ``V_1`` when ω_TD
+  follows ``ω* = (V_1 + β¹(t, 0))/2``; with the top-drive ODE
+  ``I_TD ω̇_TD = u − τ_TD``, ``τ_TD = ζ₁(ω_TD − β¹(t,0))``, the law
+  ``u = τ_TD + I_TD (ω̇* + K_0 (ω* − ω_TD))`` gives ``ė_TD = −K_0 e_TD``.  (Eq 50 as
+  printed mixes ``ω_TD`` and ``V_1`` targets and the ``a_4^0`` terms; this is its
+  derivation.)  ``ω̇*`` is the non-strictly-proper term: it is taken from a first-order
+  low-pass of ω* (cut-off :attr:`RecursiveParams.cutoff_hz`), ``ω̇*_f = (ω* − ω*_f)/T``.
+* **Disturbance (eqs 51-53).**  d enters linearly (BHA target and predictors), so the
+  part of ``V_1`` due to d̂ is ``g_d·d̂`` with a constant ``g_d`` computed from the
+  predictor weights; :meth:`Recursive._disturbance_torque` returns
+  ``I_TD(ẏ_d + K_0 y)`` for it (its own low-pass), the switching mode of
+  :class:`~controllers.base.Controller` adds it in mode 2.  The string's viscous
+  damping is a known part of d (eq 10 with the model's ``k_t``), taken as
+  ``k_t·I_string·ω_ref(t + t_tot)`` and always included.
+
+Measurements
+------------
+* state feedback (default): ω_DH from the truth frame; the top invariants from the
+  surface measurements, ``α¹ = ω_TD + τ_TD/ζ₁``, ``β¹ = ω_TD − τ_TD/ζ₁``; the junction
+  states reconstructed from both ends (:func:`~controllers.observer.reconstruct_from_bottom`).
+* ``output_feedback: true``: ω_TD and the motor torque only, through
+  :class:`~controllers.observer.BoundaryObserver` (delayed by ``t_tot`` plus sampling and
+  filter); the predictors then reach over ``2·t_tot``; β¹(t, 0) at the top comes from the
+  prediction.
+
+Tuning (defaults; formula and source)
+-------------------------------------
+* ``k_d_per_s``: the BHA error rate is ``a + K_D`` with ``a = ζ_N/I_BHA`` (22 1/s for the
+  paper's collar).  K_D adds stiffness against a mismatched d: the steady error is
+  ``δd/(ζ_N + I_BHA·K_D)``.  Default ``K_D = a/2`` keeps the closed-loop rate within
+  1.5 a, the rate the model already has, so the predictor's model errors are not
+  amplified (Smith-predictor rule: feedback bandwidth below the model's own).
+* ``k_0_per_s``: the top drive follows ω* at rate K_0; default ``1/(5h)`` = 20 1/s for
+  h = 10 ms (well inside the discrete stability limit ``K_0·h < 1``, and a top-drive lag
+  of 50 ms, small against the 10 s reference ramps).
+* ``cutoff_hz``: derivative filter of ω*, 5 Hz by default: above the string's first
+  torsional modes (< 1 Hz for the paper's strings), below the 50 Hz Nyquist frequency,
+  and a filter lag (32 ms) below the top-drive lag 1/K_0 — the paper ([59], §V-C) asks only
+  that the filter be "well-tuned".
+* ``observer_cutoff_hz`` (output feedback): the low-pass on ω_TD and the pipe torque
+  estimated from ω̇_TD (eq 58).  The noise on the torque estimate is ``I_TD·σ_ω/h``
+  before filtering; default 5 Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.errors import ConfigError
+from controllers.base import (
+    SURFACE,
+    ControlContext,
+    Controller,
+    ControllerParams,
+    Measurement,
+)
+from controllers.observer import (
+    BoundaryHistories,
+    BoundaryObserver,
+    CharacteristicModel,
+    LinearPredictor,
+    PredictorOutput,
+    reconstruct_from_bottom,
+)
+
+
+@dataclass(frozen=True)
+class RecursiveParams(ControllerParams):
+    """Gains and options of the recursive law (defaults: see the module docstring).
+
+    Parameters
+    ----------
+    k_d_per_s : float or None
+        BHA feedback gain K_D, 1/s; ``None``: half the BHA rate ζ_N/I_BHA.
+    k_0_per_s : float or None
+        Top-drive gain K_0, 1/s; ``None``: 1/(5 h).
+    cutoff_hz : float
+        Cut-off of the low-pass that gives the derivative of the top-drive target, Hz.
+    output_feedback : bool
+        Use the boundary-state observer on ω_TD and the motor torque instead of the
+        truth frame and the pipe torque.
+    observer_cutoff_hz : float
+        Cut-off of the observer's low-pass on ω_TD and the estimated pipe torque, Hz.
+    noise_rad_s : float
+        Standard deviation of Gaussian noise added to the measured ω_TD, rad/s (seeded
+        from the context's seed).
+    """
+
+    k_d_per_s: float | None = None
+    k_0_per_s: float | None = None
+    cutoff_hz: float = 5.0
+    output_feedback: bool = False
+    observer_cutoff_hz: float = 5.0
+    noise_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("k_d_per_s", "k_0_per_s"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        for name in ("cutoff_hz", "observer_cutoff_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.noise_rad_s) and self.noise_rad_s >= 0):
+            raise ConfigError(f"noise_rad_s must be a finite number >= 0, got {self.noise_rad_s!r}")
+
+
+class Recursive(Controller):
+    """The recursive interconnection law of paper §V with the predictors of §VII."""
+
+    name = "recursive"
+    Params = RecursiveParams
+    needs = SURFACE | frozenset({"omega_dh"})
+
+    def __init__(self, params: RecursiveParams, context: ControlContext) -> None:
+        super().__init__(params, context)
+        h = context.period_s
+        m = CharacteristicModel.of(context.string, h)
+        self.model = m
+        self.k_d_per_s = 0.5 * m.bha_rate_per_s if params.k_d_per_s is None else params.k_d_per_s
+        self.k_0_per_s = 1.0 / (5.0 * h) if params.k_0_per_s is None else params.k_0_per_s
+        if self.k_0_per_s * h >= 1.0:
+            raise ConfigError(f"k_0_per_s={self.k_0_per_s!r}: K_0·h must stay below 1 (h = {h} s)")
+        self._t_tot = m.total_transport_s
+        n = m.sections
+        tau = m.delay_steps
+        capacity = 4 * math.ceil(m.total_delay_steps) + 16
+        if params.output_feedback:
+            self.observer: BoundaryObserver | None = BoundaryObserver(
+                m, params.observer_cutoff_hz, capacity
+            )
+            self._hist = self.observer.hist
+            ahead = self.observer.state_lag_steps  # k − e
+            lead = ahead - 1  # top inputs recorded after e (up to step k − 1)
+        else:
+            self.observer = None
+            self._hist = BoundaryHistories(m, capacity)
+            ahead = 0
+            lead = 0
+        self._ahead = ahead
+        # ω_DH at t + t_tot; β^{i+1} at the junction i→i+1 at t + T_i (up[i+1] read
+        # t_{i+1} earlier); β¹(t, 0) = up[0](t − t_1) at t_k and t_{k+1}
+        outputs = [PredictorOutput("omega_dh", 0, ahead + m.total_delay_steps)]
+        for i in range(n - 1):
+            outputs.append(
+                PredictorOutput("up", i + 1, ahead + m.partial_delay_steps(i) - tau[i + 1])
+            )
+        outputs.append(PredictorOutput("up", 0, ahead - tau[0]))
+        outputs.append(PredictorOutput("up", 0, ahead + 1 - tau[0]))
+        self.predictor = LinearPredictor(m, outputs, lead)
+        d_w = self.predictor.d_weights
+        self._g_d = self._chain(float(d_w[0]), d_w[1:n], 0.0, 0.0, 1.0)
+        self._lp_tc_s = 1.0 / (2.0 * math.pi * params.cutoff_hz)
+        self._lp_gain = 1.0 - math.exp(-h / self._lp_tc_s)
+        self._v1_f: float | None = None  # low-passed V_1 (nominal part), rad/s
+        self._v1_d_f = 0.0  # low-passed disturbance part of V_1, rad/s
+        self._u_d = 0.0  # mode-2 disturbance torque of this step, N·m
+        self._k = -1
+        self._rng = np.random.default_rng(context.seed)
+
+    # ------------------------------------------------------------------ interface
+    @property
+    def requires(self) -> frozenset[str]:
+        """Output feedback needs ω_TD and the motor torque only."""
+        if not self.params.output_feedback:
+            return super().requires
+        need = {"omega_td", "tau_motor"}
+        if self.params.disturbance_rejection and self.params.disturbance_source == "truth":
+            need |= {"omega_dh", "disturbance"}
+        return frozenset(need)
+
+    @property
+    def preview_s(self) -> float:
+        """The BHA target is the reference ``t_tot`` (plus the filter's lag) ahead."""
+        return self._t_tot + self._lp_tc_s
+
+    def _downhole_speed_rad_s(self, meas: Measurement) -> float:
+        if self.observer is not None:
+            return self.observer.omega_dh_estimate()
+        return meas.omega_dh_rad_s
+
+    def _enter_cancel(self, t_s: float) -> None:
+        self._y_d = 0.0
+
+    def _disturbance_torque(self, d_hat_nm: float, meas: Measurement, t_s: float) -> float:
+        # eqs 51-53, computed in _step with the same d̂ (linear in d̂)
+        return self._u_d
+
+    # ------------------------------------------------------------------ the law
+    def _chain(
+        self,
+        omega_pred: float,
+        up_preds: np.ndarray,
+        w_ref: float,
+        dw_ref: float,
+        d_nm: float,
+    ) -> float:
+        """V_1 from the BHA target up through the junctions (eqs 48-49); affine, pure."""
+        m = self.model
+        v = w_ref + (dw_ref - self.k_d_per_s * (omega_pred - w_ref) + d_nm / m.bha_inertia_kgm2) / (
+            m.bha_rate_per_s
+        )
+        for i in range(m.sections - 2, -1, -1):
+            a1, a2, _, _ = m.junctions[i]
+            v = (v - a2 * up_preds[i]) / a1
+        return v
+
+    def _step(self, meas: Measurement, t_s: float) -> float:
+        m = self.model
+        p = self.params
+        self._k += 1
+        z1 = m.zeta_nms[0]
+        h = m.period_s
+        w_td = meas.omega_td_rad_s
+        if p.noise_rad_s > 0:
+            w_td += p.noise_rad_s * float(self._rng.standard_normal())
+        if self.observer is None:
+            reconstruct_from_bottom(m, self._hist, w_td + meas.tau_td_nm / z1, meas.omega_dh_rad_s)
+            e = self._k
+        else:
+            self.observer.step(w_td, meas.tau_motor_nm)
+            e = self._k - self._ahead
+        # the reference is read T_f later: the low-pass on V_1 delays it by T_f
+        s = t_s + self._t_tot + self._lp_tc_s
+        ref = self.context.reference
+        w_ref = ref.value(s)
+        dw_ref = ref.derivative(s, 1)
+        d_visc = m.viscous_nms * w_ref
+        n = m.sections
+        if e >= 0:
+            pred = self.predictor.predict(self._hist, e, d_visc)
+        else:
+            pred = np.zeros(len(self.predictor.outputs))
+        omega_pred = float(pred[0])
+        v1 = self._chain(omega_pred, pred[1:n], w_ref, dw_ref, d_visc)
+        # low-pass on V_1: its derivative, the non-strictly-proper term, is the filter's
+        if self._v1_f is None:
+            self._v1_f = v1
+        self._v1_f += self._lp_gain * (v1 - self._v1_f)
+        dv1 = (v1 - self._v1_f) / self._lp_tc_s
+        beta_model, beta_model_next = float(pred[n]), float(pred[n + 1])
+        if self.observer is None:
+            beta_top = w_td - meas.tau_td_nm / z1  # measured
+        else:
+            beta_top = beta_model
+        # the upgoing wave's motion from the model, one step ahead (not differentiated
+        # from a measurement): the top drive absorbs it instead of reflecting it
+        dbeta = (beta_model_next - beta_model) / h
+        x = 0.5 * (self._v1_f + beta_top)
+        tau_top = z1 * (w_td - beta_top)
+        i_td = m.top_drive_inertia_kgm2
+        u = tau_top + i_td * (0.5 * (dv1 + dbeta) + self.k_0_per_s * (x - w_td))
+        # eqs 51-53: the part of V_1 due to d̂ (linear), same filter and top-drive law
+        d_hat = self.disturbance_estimate_nm
+        if d_hat != 0.0:
+            v1_d = self._g_d * d_hat
+            self._v1_d_f += self._lp_gain * (v1_d - self._v1_d_f)
+            dv1_d = (v1_d - self._v1_d_f) / self._lp_tc_s
+            self._u_d = i_td * (0.5 * dv1_d + 0.5 * self.k_0_per_s * self._v1_d_f)
+        else:
+            self._u_d = 0.0
+        self._record(
+            reference_rad_s=w_ref,
+            omega_dh_pred_rad_s=omega_pred,
+            v1_rad_s=v1,
+            beta_top_rad_s=beta_top,
+            v1_filtered_rad_s=self._v1_f,
+            target_omega_td_rad_s=x,
+            pipe_torque_nm=tau_top,
+            disturbance_torque_nm=self._u_d,
+        )
+        if self.observer is not None:
+            self._record(omega_dh_est_rad_s=self.observer.omega_dh_estimate())
+        return u
