@@ -52,7 +52,7 @@ _ID_SPACING = 0x10
 #: the link never delays or quantises them.
 PROTOCOL_SIGNALS = frozenset({"seq", "seq_echo", "alive", "crc", "counter"})
 
-#: Name of the CRC signal (last byte of protected frames).
+#: Name of the CRC signal (the last byte of protected frames).
 CRC_SIGNAL = "crc"
 
 #: What a unit string means for quantisation (see :mod:`drivers.link`).
@@ -98,8 +98,9 @@ def crc8(data: bytes | bytearray, init: int = 0xFF) -> int:
 
 
 def frame_crc(frame_id: int, data: bytes | bytearray) -> int:
-    """The CRC of a protected frame: over the id (2 bytes, low first) and ``data[0:7]``."""
-    return crc8(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(data[:7]))
+    """The CRC of a protected frame (it sits in the last byte): over the id (2 bytes, low
+    first) and every data byte before the last."""
+    return crc8(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + bytes(data[:-1]))
 
 
 # --------------------------------------------------------------------------- specs
@@ -348,7 +349,7 @@ class Codec:
             self._messages[name].encode(raw, scaling=False, padding=False, strict=False)
         )
         if spec.protected:
-            data[7] = frame_crc(spec.frame_id, data)
+            data[-1] = frame_crc(spec.frame_id, data)
         return bytes(data)
 
     def _to_raw(self, frame: FrameSpec, sig: SignalSpec, value: Any) -> int:
@@ -447,9 +448,9 @@ class Codec:
             )
         if spec.protected:
             expected = frame_crc(frame_id, data)
-            if data[7] != expected:
+            if data[-1] != expected:
                 raise CrcError(
-                    f"{name}: CRC 0x{data[7]:02X}, expected 0x{expected:02X}",
+                    f"{name}: CRC 0x{data[-1]:02X}, expected 0x{expected:02X}",
                     frame=name,
                     signal=CRC_SIGNAL,
                     frame_id=frame_id,

@@ -113,7 +113,7 @@ class PlantConfig:
     steps: int | None = None
     clock: str = "lockstep"
     watchdog_s: float = 0.1
-    retry_s: float = 0.05
+    retry_s: float = 0.1
     handshake_timeout_s: float = 2.0
     start: str = "command"
     send_truth: bool = True
@@ -319,6 +319,20 @@ class LockstepPlant(PlantRole):
     def _start(self, now_ns: int) -> None:
         self._begin_step(now_ns)
 
+    def __init__(
+        self,
+        port: Port,
+        plant: PlantModel,
+        config: PlantConfig,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> None:
+        super().__init__(port, plant, config, on_step)
+        self.retries = 0  # over the whole run
+        self._tries = 0  # of the current step
+        self._messages: list[Any] = []
+        self._retry_at = 0
+        self._give_up_at = 0
+
     def _begin_step(self, now_ns: int) -> None:
         self._messages = self._send_step()
         self._retry_at = now_ns + seconds_to_ns(self.config.retry_s)
@@ -372,15 +386,11 @@ class LockstepPlant(PlantRole):
                 f"after {self._tries} retries in {self.config.handshake_timeout_s:g} s ({peer})"
             )
         self._tries += 1
+        self.retries += 1
         logger.debug("plant: step %d unanswered, retry %d", self.k, self._tries)
         for msg in self._messages:
             self.port.resend(msg)
         self._retry_at = now_ns + seconds_to_ns(self.config.retry_s)
-
-    @property
-    def retries(self) -> int:
-        """Retries of the current step."""
-        return getattr(self, "_tries", 0)
 
 
 class RealtimePlant(PlantRole):
@@ -593,6 +603,7 @@ class ControllerRole(Role):
         self._cached: Any = None
         self._last_rx_ns: int | None = None
         self._plant_hb: tuple[int, int] | None = None  # (step, rx time)
+        self._plant_alive: int | None = None
         self._clamp_warned = False
         spec = port.codec.spec("TORQUE_CMD").signals["torque"]
         self._torque_range = (spec.minimum, spec.maximum)
@@ -613,8 +624,13 @@ class ControllerRole(Role):
         elif name == "PLANT_TRUTH":
             self._truth = frame
         elif name == "HEARTBEAT_PLANT":
-            state = frame.values["state"]
-            if state in (NodeState.STOPPED, NodeState.FAULT):
+            state, alive = frame.values["state"], frame.values["alive"]
+            last, self._plant_alive = self._plant_alive, alive
+            # The plant's end is honoured only from a heartbeat that follows the previous
+            # one (alive counter +1..+3): a stray frame that happens to pass the CRC
+            # does not stop the controller.
+            follows = last is not None and 1 <= (alive - last) % SEQ_MODULO <= 3
+            if state in (NodeState.STOPPED, NodeState.FAULT) and follows:
                 logger.info("controller: plant %s, stopping", NodeState(state).name)
                 self.done = True
             elif state == NodeState.RUNNING:

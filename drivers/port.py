@@ -68,6 +68,9 @@ class FrameEvent:
 
 Tap = Callable[[FrameEvent], None]
 
+#: Frames read past a deadline before :meth:`Port.receive` gives up (flood bound).
+_MAX_LATE_READS = 64
+
 
 class Port:
     """Send and receive drillbench frames on one bus.
@@ -195,7 +198,11 @@ class Port:
         Frames held back by a realtime link are released on time while waiting.
         """
         clock = self.clock
-        polled = False  # the bus is polled at least once, even past the deadline
+        # Past the deadline, frames already waiting are still read (up to a bound, so a
+        # flood cannot starve the caller): a consumer that read one frame per call would
+        # fall behind a bus carrying garbage.
+        drained = False
+        late_reads = 0
         while True:
             now = clock()
             if self._realtime:
@@ -204,8 +211,10 @@ class Port:
                     frame = heapq.heappop(self._incoming)[2]
                     assert self.link is not None
                     return _with_values(frame, self.link.quantise(frame.name, frame.values))
-            if polled and now >= until_ns:
-                return None
+            if now >= until_ns:
+                if drained or late_reads >= _MAX_LATE_READS:
+                    return None
+                late_reads += 1
             wake = until_ns
             if self._outgoing:
                 wake = min(wake, self._outgoing[0][0])
@@ -219,8 +228,8 @@ class Port:
                 raise BusLostError(
                     f"{self.node}: cannot receive on {self._bus_name()}: {err}"
                 ) from err
-            polled = True
-            if msg is None:
+            drained = msg is None
+            if drained:
                 continue
             frame = self._decode(msg)
             if frame is None:

@@ -250,7 +250,7 @@ class NodeLoop:
                 "alive": self._alive,
                 "clock": CLOCK_CODES[role.clock],
                 "faults": min(self.port.faults.total, 0xFFFF),
-                "step": role.step_index & 0xFFFFFFFF,
+                "step": role.step_index & 0xFFFFFF,
             },
         )
         self._alive = (self._alive + 1) % 16
@@ -283,25 +283,28 @@ def run_in_process(
     """
     clock = time.monotonic_ns
     idle_ns = round(idle_wait_s * NS_PER_S)
-    failed: list[NodeLoop] = []
+    current: NodeLoop | None = None
+    failed: NodeLoop | None = None
     try:
         for loop in loops:
+            current = loop
             loop.begin()
         main = loops[primary]
         while not main.role.done:
             progressed = False
             for loop in loops:
                 if not loop.role.done:
-                    try:
-                        progressed |= loop.poll(clock())
-                    except BaseException:
-                        failed.append(loop)
-                        raise
+                    current = loop
+                    progressed |= loop.poll(clock())
             if not progressed and not main.role.done:
+                current = main
                 main.poll(clock() + idle_ns)
+    except BaseException:
+        failed = current
+        raise
     finally:
         for loop in loops:
-            loop.end(failed=loop in failed)
+            loop.end(failed=loop is failed)
 
 
 def describe_loop(loop: NodeLoop) -> dict[str, Any]:

@@ -63,7 +63,9 @@ def test_lockstep_latency_and_quantisation_are_exact(bus):
     p, c = _run_lockstep(bus, link, steps, law="ramp_offset")
     records = p["records"]
     assert [r[0] for r in records] == list(range(steps))
-    assert p["faults"] == {} and c["faults"] == {}
+    # A retry under load (no answer within retry_s) makes the controller answer twice:
+    # the plant counts the second answer as repeated; nothing else may happen.
+    assert set(p["faults"]) <= {"repeated"} and c["faults"] == {}
     for step, torque, *_ in records:
         assert torque / 5.0 == round(torque / 5.0), f"step {step}: {torque} not on the 5 N·m grid"
         if step < 5:

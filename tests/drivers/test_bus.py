@@ -1,0 +1,234 @@
+"""Opening buses from config strings; the loopback python-can-remote server."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import socket
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from bench.errors import BusError, ConfigError, UnknownNameError
+from drivers import bus as bus_mod
+from drivers.bus import VCAN_SETUP, BusSession, BusSpec, choose_auto, open_bus, socketcan_status
+from drivers.remote_server import RemoteServerProcess, RemoteServerThread, check_loopback
+
+
+@pytest.mark.parametrize(
+    ("text", "interface", "channel", "options"),
+    [
+        ("auto", "auto", None, ()),
+        ("socketcan", "socketcan", "vcan0", ()),
+        ("socketcan:can0", "socketcan", "can0", ()),
+        ("virtual", "virtual", "drillbench", ()),
+        ("virtual:sweep-7", "virtual", "sweep-7", ()),
+        ("remote", "remote", None, ()),
+        ("remote:127.0.0.1:5000", "remote", "ws://127.0.0.1:5000/", ()),
+        ("remote:ws://127.0.0.1:5000", "remote", "ws://127.0.0.1:5000/", ()),
+        (
+            "pcan:PCAN_USBBUS1,bitrate=500000,fd=false",
+            "pcan",
+            "PCAN_USBBUS1",
+            (("bitrate", 500000), ("fd", False)),
+        ),
+        ("kvaser:0,bitrate=1e6", "kvaser", "0", (("bitrate", 1e6),)),
+    ],
+)
+def test_config_strings_parse_and_print_back(text, interface, channel, options):
+    spec = BusSpec.parse(text)
+    assert (spec.interface, spec.channel, spec.options) == (interface, channel, options)
+    assert BusSpec.parse(str(spec)) == spec
+
+
+def test_unknown_interface_lists_the_valid_ones():
+    with pytest.raises(UnknownNameError) as info:
+        BusSpec.parse("socketcam:vcan0")
+    message = str(info.value)
+    for name in ("auto", "socketcan", "virtual", "remote", "pcan", "kvaser"):
+        assert name in message
+    assert info.value.exit_code == 2
+
+
+@pytest.mark.parametrize("text", ["", "auto:x", "virtual:x,flag", "remote:nowhere"])
+def test_malformed_config_strings_are_config_errors(text):
+    with pytest.raises(ConfigError):
+        BusSpec.parse(text)
+
+
+def test_keywords_are_passed_through_to_python_can():
+    # virtual honours receive_own_messages: proof that the keyword reached python-can.
+    bus = open_bus("virtual:passthrough-test,receive_own_messages=true")
+    try:
+        bus.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        echoed = bus.recv(1.0)
+    finally:
+        bus.shutdown()
+    assert echoed is not None and echoed.arbitration_id == 0x123
+
+
+def test_a_bus_that_cannot_be_opened_says_why_and_how_to_fix_it():
+    if socketcan_status("vcan9").usable:  # pragma: no cover - nobody has vcan9 up
+        pytest.skip("vcan9 exists here")
+    with pytest.raises(BusError) as info:
+        open_bus("socketcan:vcan9")
+    message = str(info.value)
+    assert "vcan9" in message
+    for command in VCAN_SETUP:
+        assert command in message
+    assert info.value.exit_code == 2
+
+
+def test_remote_without_a_server_needs_a_session():
+    with pytest.raises(BusError, match="needs a server"):
+        open_bus("remote")
+
+
+def test_remote_with_no_server_listening_is_a_bus_error():
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(BusError, match="cannot connect"):
+        open_bus(f"remote:127.0.0.1:{port}")
+
+
+def test_auto_picks_socketcan_when_vcan0_is_up_else_remote(monkeypatch, tmp_path):
+    for name, kind, flags in [("vcan0", 280, "0x1"), ("can0", 280, "0x0")]:
+        d = tmp_path / name
+        d.mkdir()
+        (d / "type").write_text(f"{kind}\n")
+        (d / "flags").write_text(f"{flags}\n")
+    real_status = bus_mod.socketcan_status
+    monkeypatch.setattr(bus_mod, "socketcan_status", lambda n: real_status(n, tmp_path))
+    choice = choose_auto()
+    assert str(choice.spec) == "socketcan:vcan0" and "up" in choice.reason
+    (tmp_path / "vcan0" / "flags").write_text("0x0\n")
+    choice = choose_auto()
+    assert choice.spec.interface == "remote"
+    assert "vcan0 is down" in choice.reason and "can0 is down" in choice.reason
+
+
+def test_auto_on_this_machine_explains_itself():
+    choice = choose_auto()
+    assert choice.spec.interface in ("socketcan", "remote")
+    assert choice.reason
+
+
+def test_remote_server_refuses_non_loopback_hosts():
+    for host in ("0.0.0.0", "192.168.1.10", "::", "example.com"):
+        with pytest.raises(ConfigError):
+            check_loopback(host)
+    assert check_loopback("127.0.0.1") == "127.0.0.1"
+
+
+def _listening(pid: int) -> list[tuple[str, int]]:
+    """(address, port) of every TCP socket process ``pid`` listens on."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    found = []
+    for table, width in (("tcp", 8), ("tcp6", 32)):
+        path = Path(f"/proc/{pid}/net/{table}")
+        if not path.exists():
+            continue
+        for line in path.read_text().splitlines()[1:]:
+            fields = line.split()
+            local, state, inode = fields[1], fields[3], fields[9]
+            if state != "0A" or inode not in inodes:  # 0A: LISTEN
+                continue
+            hex_ip, hex_port = local.split(":")
+            raw = bytes.fromhex(hex_ip)
+            if width == 8:
+                ip = str(ipaddress.IPv4Address(raw[::-1]))
+            else:  # four little-endian 32-bit words
+                words = b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4))
+                ip = str(ipaddress.IPv6Address(words))
+            found.append((ip, int(hex_port, 16)))
+    return found
+
+
+def test_remote_server_process_listens_on_loopback_only():
+    with RemoteServerProcess() as server:
+        sockets = _listening(server.pid)
+        assert sockets, "the server listens on nothing?"
+        assert (server.host, server.port) in sockets
+        for ip, _ in sockets:
+            assert ipaddress.ip_address(ip).is_loopback, sockets
+
+
+def test_remote_server_thread_listens_on_loopback_only():
+    before = set(_listening(os.getpid()))
+    with RemoteServerThread() as server:
+        new = set(_listening(os.getpid())) - before
+        assert new == {("127.0.0.1", server.port)}
+
+
+@pytest.mark.parametrize("mode", ["process", "thread"])
+def test_remote_session_carries_frames_between_clients(mode):
+    with BusSession("remote", server=mode) as session:
+        assert str(session.spec).startswith("remote:ws://127.0.0.1:")
+        a, b, c = session.open(), session.open(), session.open()
+        try:
+            msg = can.Message(arbitration_id=0x120, data=b"12345678", is_extended_id=False)
+            a.send(msg)
+            for other in (b, c):
+                got = other.recv(5.0)
+                assert got is not None and bytes(got.data) == b"12345678"
+            assert a.recv(0.05) is None  # no echo of one's own frames
+        finally:
+            for bus in (a, b, c):
+                bus.shutdown()
+
+
+def test_remote_client_turns_nagle_off():
+    with BusSession("remote", server="thread") as session:
+        bus = session.open()
+        try:
+            assert bus.socket.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+        finally:
+            bus.shutdown()
+
+
+def test_session_resolves_auto_and_says_why():
+    with BusSession("auto", server="thread") as session:
+        assert session.spec.interface in ("socketcan", "remote")
+        assert session.spec.channel is not None
+        assert session.reason
+        assert session.spec.crosses_processes
+
+
+def test_virtual_does_not_cross_processes():
+    assert not BusSpec.parse("virtual:x").crosses_processes
+
+
+def test_remote_server_process_dies_with_its_stdin():
+    server = RemoteServerProcess()
+    try:
+        proc = server._proc
+        assert proc.stdin is not None
+        proc.stdin.close()  # what happens when the parent dies
+        deadline = time.monotonic() + 10
+        while proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() == 0
+    finally:
+        server.close()
+
+
+@pytest.mark.vcan
+def test_socketcan_vcan0_carries_frames():
+    a, b = open_bus("socketcan:vcan0"), open_bus("socketcan:vcan0")
+    try:
+        a.send(can.Message(arbitration_id=0x120, data=b"abcdefgh", is_extended_id=False))
+        got = b.recv(2.0)
+    finally:
+        a.shutdown()
+        b.shutdown()
+    assert got is not None and bytes(got.data) == b"abcdefgh"

@@ -1,0 +1,207 @@
+"""The CAN contract: the DBC's frames and scaling, and the codec's strictness."""
+
+from __future__ import annotations
+
+import math
+
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench.errors import ConfigError, FrameError
+from drivers.codec import DBC_PATH, Codec, crc8, frame_crc
+from drivers.faults import (
+    CrcError,
+    DlcError,
+    ForeignFrameError,
+    NonFiniteError,
+    SignalRangeError,
+    SignalSetError,
+    UnknownFrameError,
+)
+
+CODEC = Codec()
+RPM = 2 * math.pi / 60
+FRAMES = sorted(CODEC.frames)
+
+
+def signal_values(spec, name):
+    """Hypothesis strategy of a value of signal ``name`` over its whole declared range."""
+    sig = spec.signals[name]
+    if sig.choices is not None:
+        return st.sampled_from(sorted(sig.choices))
+    if sig.integer:
+        return st.integers(int(sig.minimum), int(sig.maximum))
+    return st.floats(sig.minimum, sig.maximum, allow_nan=False, allow_infinity=False)
+
+
+@st.composite
+def frame_values(draw, name):
+    spec = CODEC.spec(name)
+    return {n: draw(signal_values(spec, n)) for n in spec.signals if n != "crc"}
+
+
+def test_dbc_loads_strictly_and_every_frame_is_classical_can():
+    db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    names = {m.name for m in db.messages}
+    assert {"PLANT_MEAS", "PLANT_TRUTH", "TORQUE_CMD", "BENCH_CTRL"} <= names
+    assert {"HEARTBEAT_PLANT", "HEARTBEAT_CONTROLLER", "HEARTBEAT_BENCH"} <= names
+    for msg in db.messages:
+        assert msg.length <= 8 and not msg.is_extended_frame and not msg.is_fd, msg.name
+        assert msg.frame_id < 0x800 and msg.frame_id % 0x10 == 0, msg.name
+    # Priorities: stop beats command beats measurement beats truth beats heartbeats.
+    order = ["BENCH_CTRL", "TORQUE_CMD", "PLANT_MEAS", "PLANT_TRUTH", "HEARTBEAT_PLANT"]
+    ids = [db.get_message_by_name(n).frame_id for n in order]
+    assert ids == sorted(ids)
+    crc_comment = db.get_message_by_name("TORQUE_CMD").get_signal_by_name("crc").comment
+    assert "0x1D" in crc_comment and "J1850" in crc_comment
+
+
+def test_scaling_holds_300_rpm_and_40_knm_finer_than_any_user_quantisation():
+    for frame, name in [("PLANT_MEAS", "omega_td"), ("PLANT_TRUTH", "omega_dh")]:
+        sig = CODEC.spec(frame).signals[name]
+        assert sig.unit == "rad/s"
+        assert sig.minimum <= -300 * RPM and sig.maximum >= 300 * RPM, name
+        assert sig.resolution <= 0.01 * RPM, name
+    for frame, name in [
+        ("PLANT_MEAS", "tau_td"),
+        ("PLANT_MEAS", "tau_motor"),
+        ("TORQUE_CMD", "torque"),
+        ("PLANT_TRUTH", "disturbance"),
+    ]:
+        sig = CODEC.spec(frame).signals[name]
+        assert sig.unit == "Nm"
+        assert sig.minimum <= -40_000 and sig.maximum >= 40_000, name
+        assert sig.resolution <= 0.1, name
+
+
+def test_crc8_is_sae_j1850():
+    assert crc8(b"123456789") == 0x4B  # the catalogue check value of CRC-8/SAE-J1850
+    assert crc8(b"") == 0x00
+
+
+@pytest.mark.parametrize("name", FRAMES)
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_round_trip_within_half_an_lsb_over_the_declared_range(name, data):
+    values = data.draw(frame_values(name))
+    frame = CODEC.decode(CODEC.frame_id(name), CODEC.encode(name, values))
+    assert frame.name == name
+    assert set(frame.values) == set(values)
+    for sig_name, value in values.items():
+        sig = CODEC.spec(name).signals[sig_name]
+        got = frame.values[sig_name]
+        if sig.integer:
+            assert got == value, sig_name
+        else:
+            assert abs(got - value) <= sig.resolution / 2 * (1 + 1e-9) + 1e-12 * abs(value)
+
+
+@pytest.mark.parametrize("name", FRAMES)
+@settings(max_examples=50, deadline=None)
+@given(data=st.data())
+def test_out_of_range_values_are_rejected_naming_the_signal(name, data):
+    spec = CODEC.spec(name)
+    values = data.draw(frame_values(name))
+    sig_name = data.draw(st.sampled_from(sorted(set(spec.signals) - {"crc"})))
+    sig = spec.signals[sig_name]
+    span = max(sig.maximum - sig.minimum, 1.0)
+    above = data.draw(st.booleans())
+    excess = data.draw(st.floats(sig.resolution, 10 * span))
+    values[sig_name] = sig.maximum + excess if above else sig.minimum - excess
+    with pytest.raises(SignalRangeError) as info:
+        CODEC.encode(name, values)
+    assert f"{name}.{sig_name}" in str(info.value)
+    assert info.value.signal == sig_name and info.value.frame == name
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_values_are_rejected(bad):
+    values = {"torque": bad, "seq_echo": 0, "mode": 1, "alive": 0}
+    with pytest.raises(NonFiniteError, match=r"TORQUE_CMD\.torque"):
+        CODEC.encode("TORQUE_CMD", values)
+
+
+def test_undeclared_choice_and_fractional_counter_are_rejected():
+    with pytest.raises(SignalRangeError, match=r"mode"):
+        CODEC.decode(0x110, _with_crc(0x110, bytes([0, 0, 0, 0x07, 0, 0, 0, 0])))
+    with pytest.raises(SignalRangeError, match=r"seq_echo.*integer"):
+        CODEC.encode("TORQUE_CMD", {"torque": 0.0, "seq_echo": 1.5, "mode": 1, "alive": 0})
+
+
+def test_missing_or_unknown_signals_are_programming_errors():
+    with pytest.raises(SignalSetError, match="missing alive"):
+        CODEC.encode("TORQUE_CMD", {"torque": 0.0, "seq_echo": 0, "mode": 1})
+    with pytest.raises(SignalSetError, match="unknown speed"):
+        CODEC.encode(
+            "TORQUE_CMD", {"torque": 0.0, "seq_echo": 0, "mode": 1, "alive": 0, "speed": 1}
+        )
+    with pytest.raises(SignalSetError, match="no frame 'NOPE'"):
+        CODEC.frame_id("NOPE")
+
+
+def _with_crc(frame_id, data):
+    data = bytearray(data)
+    data[7] = frame_crc(frame_id, data)
+    return bytes(data)
+
+
+def test_decode_errors_name_the_frame():
+    good = CODEC.encode("TORQUE_CMD", {"torque": 12.5, "seq_echo": 3, "mode": 1, "alive": 9})
+    with pytest.raises(DlcError, match="TORQUE_CMD: 7 data bytes, the DBC declares 8"):
+        CODEC.decode(0x110, good[:7])
+    with pytest.raises(CrcError, match="TORQUE_CMD: CRC"):
+        CODEC.decode(0x110, good[:3] + bytes([good[3] ^ 0x10]) + good[4:])
+    with pytest.raises(UnknownFrameError, match="0x7FF"):
+        CODEC.decode(0x7FF, good)
+    with pytest.raises(UnknownFrameError, match="extended"):
+        CODEC.decode(0x110, good, is_extended_id=True)
+    # Every fault is a FrameError (the bench's root) and a ValueError.
+    with pytest.raises(ValueError):
+        CODEC.decode(0x110, good[:2])
+    assert issubclass(DlcError, FrameError)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    values=frame_values("TORQUE_CMD"),
+    byte=st.integers(0, 6),
+    bit=st.integers(0, 7),
+)
+def test_crc_catches_every_single_bit_error(values, byte, bit):
+    data = bytearray(CODEC.encode("TORQUE_CMD", values))
+    data[byte] ^= 1 << bit
+    with pytest.raises(CrcError):
+        CODEC.decode(0x110, bytes(data))
+
+
+def test_node_offset_shifts_every_id_and_keeps_benches_apart():
+    bench3 = Codec(3)
+    for name in CODEC.frames:
+        assert bench3.frame_id(name) == CODEC.frame_id(name) + 3
+    assert not (bench3.frame_ids() & CODEC.frame_ids())
+    data = CODEC.encode("TORQUE_CMD", {"torque": 1.0, "seq_echo": 0, "mode": 1, "alive": 0})
+    with pytest.raises(ForeignFrameError, match="belongs to bench 0, this is bench 3"):
+        bench3.decode(0x110, data)
+    # The CRC covers the id: bench 0's bytes under bench 3's id do not pass.
+    with pytest.raises(CrcError):
+        bench3.decode(0x113, data)
+    with pytest.raises(ConfigError):
+        Codec(16)
+
+
+def test_dbc_for_another_bench_decodes_its_frames_with_cantools():
+    bench5 = Codec(5)
+    db = cantools.database.load_string(bench5.dbc_text(), database_format="dbc")
+    data = bench5.encode("TORQUE_CMD", {"torque": -250.5, "seq_echo": 2, "mode": 1, "alive": 4})
+    decoded = db.decode_message(0x115, data, decode_choices=False)
+    assert decoded["torque"] == pytest.approx(-250.5)
+
+
+def test_clamp_reports_what_it_clipped():
+    values, clipped = CODEC.clamp(
+        "PLANT_MEAS", {"omega_td": 99.0, "tau_td": -1e6, "tau_motor": 1.0, "seq": 0}
+    )
+    assert clipped == ("omega_td", "tau_td")
+    assert values["omega_td"] == CODEC.spec("PLANT_MEAS").signals["omega_td"].maximum

@@ -1,0 +1,369 @@
+"""Node runtime and handshake in one process over python-can's virtual bus."""
+
+from __future__ import annotations
+
+import random
+import uuid
+
+import can
+import pytest
+
+from bench.errors import HandshakeTimeoutError
+from drivers.clocks import Schedule
+from drivers.codec import Codec
+from drivers.handshake import (
+    ControllerConfig,
+    ControllerRole,
+    PlantConfig,
+    plant_role,
+    unwrap_step,
+)
+from drivers.impairments import LinkImpairments, PathImpairment
+from drivers.link import Link
+from drivers.port import Port
+from drivers.runtime import BenchCommand, NodeLoop, NodeState, run_in_process
+from tests.drivers.fake_nodes import LAWS, FakePlant
+
+PERIOD = 0.01
+CODEC = Codec()
+
+
+class Lossy(can.BusABC):
+    """A virtual bus that loses chosen received frames (a stricter transport)."""
+
+    def __init__(self, channel, lose):
+        self._bus = can.Bus(interface="virtual", channel=channel)
+        self._lose = lose
+        super().__init__(channel)
+
+    def send(self, msg, timeout=None):
+        self._bus.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        msg = self._bus.recv(timeout)
+        if msg is not None and self._lose(msg):
+            return None, False
+        return msg, False
+
+    def shutdown(self):
+        self._bus.shutdown()
+        super().shutdown()
+
+
+class Pair:
+    """A plant and a controller node on one fresh virtual channel."""
+
+    def __init__(self, *, steps=200, link=None, law="ramp", plant_bus=None, ctrl_bus=None,
+                 plant_kw=None, ctrl_kw=None):  # fmt: skip
+        self.channel = f"rt-{uuid.uuid4().hex[:8]}"
+        self.buses = [
+            plant_bus or can.Bus(interface="virtual", channel=self.channel),
+            ctrl_bus or can.Bus(interface="virtual", channel=self.channel),
+        ]
+        self.records = []
+        self.seen = []
+        self.calls = 0
+
+        def counted(m):
+            self.calls += 1
+            return LAWS[law](m)
+
+        plink = Link(link, CODEC, paths=["command"]) if link else None
+        clink = Link(link, CODEC, paths=["measurement"]) if link else None
+        self.plant_port = Port(self.buses[0], CODEC, node="plant", link=plink)
+        self.ctrl_port = Port(self.buses[1], CODEC, node="controller", link=clink)
+        cfg = PlantConfig(period_s=PERIOD, steps=steps, start="now", **(plant_kw or {}))
+        self.plant = plant_role(self.plant_port, FakePlant(PERIOD), cfg, self.records.append)
+        self.ctrl = ControllerRole(
+            self.ctrl_port,
+            counted,
+            ControllerConfig(period_s=PERIOD, **(ctrl_kw or {})),
+            lambda m, u: self.seen.append((m, u)),
+        )
+        self.loops = [NodeLoop(self.plant), NodeLoop(self.ctrl)]
+
+    def run(self):
+        run_in_process(self.loops)
+        return self
+
+    def close(self):
+        for bus in self.buses:
+            bus.shutdown()
+
+
+@pytest.fixture
+def pairs():
+    made = []
+
+    def make(**kw):
+        pair = Pair(**kw)
+        made.append(pair)
+        return pair
+
+    yield make
+    for pair in made:
+        pair.close()
+
+
+def test_lockstep_in_one_process_applies_command_k_over_step_k(pairs):
+    pair = pairs(steps=300).run()
+    assert [r.step for r in pair.records] == list(range(300))
+    assert [r.torque_nm for r in pair.records] == [10.0 * k for k in range(300)]
+    assert pair.calls == 300  # the law ran once per step
+    assert pair.plant_port.faults.as_dict() == {} and pair.ctrl_port.faults.as_dict() == {}
+    assert pair.plant.state == NodeState.STOPPED and pair.ctrl.done
+    # What the controller saw is what the plant measured, to the wire's resolution.
+    for (m, _), r in zip(pair.seen, pair.records, strict=True):
+        assert m.step == r.step and m.t_s == pytest.approx(r.step * PERIOD)
+        assert m.omega_td_rad_s == pytest.approx(r.output.omega_td_rad_s, abs=0.0005 + 1e-9)
+        assert m.tau_motor_nm == pytest.approx(r.output.tau_motor_nm, abs=0.05 + 1e-9)
+
+
+def test_lockstep_is_deterministic_with_impairments(pairs):
+    link = LinkImpairments(
+        command=PathImpairment(latency_s=0.03, jitter_s=0.02, drop_probability=0.1),
+        measurement=PathImpairment(latency_s=0.01, speed_lsb_rad_s=0.01),
+        seed=4,
+    )
+    a = pairs(link=link).run()
+    b = pairs(link=link).run()
+    assert [r.torque_nm for r in a.records] == [r.torque_nm for r in b.records]
+    assert [m.omega_td_rad_s for m, _ in a.seen] == [m.omega_td_rad_s for m, _ in b.seen]
+
+
+def test_lost_measurements_are_retried_and_answered_from_the_cache(pairs):
+    channel = f"lossy-{uuid.uuid4().hex[:8]}"
+    lost = set()
+
+    def lose(msg):  # the first PLANT_MEAS of every 7th step never reaches the controller
+        if msg.arbitration_id != CODEC.frame_id("PLANT_MEAS"):
+            return False
+        key = (msg.data[7] & 0x0F, bytes(msg.data))
+        if key not in lost and (msg.data[7] & 0x0F) % 7 == 0:
+            lost.add(key)
+            return True
+        return False
+
+    pair = pairs(
+        steps=100,
+        ctrl_bus=Lossy(channel, lose),
+        plant_bus=can.Bus(interface="virtual", channel=channel),
+        plant_kw={"retry_s": 0.005},
+    ).run()
+    assert [r.torque_nm for r in pair.records] == [10.0 * k for k in range(100)]
+    assert pair.plant.retries >= len(lost) > 0
+    assert pair.calls == 100
+
+
+def test_lost_commands_are_retried_without_stepping_the_law_twice(pairs):
+    channel = f"lossy-{uuid.uuid4().hex[:8]}"
+    state = {"n": 0}
+
+    def lose(msg):  # every 5th TORQUE_CMD is lost on its way to the plant
+        if msg.arbitration_id != CODEC.frame_id("TORQUE_CMD"):
+            return False
+        state["n"] += 1
+        return state["n"] % 5 == 0
+
+    pair = pairs(
+        steps=100,
+        plant_bus=Lossy(channel, lose),
+        ctrl_bus=can.Bus(interface="virtual", channel=channel),
+        plant_kw={"retry_s": 0.005},
+    ).run()
+    assert [r.torque_nm for r in pair.records] == [10.0 * k for k in range(100)]
+    assert pair.calls == 100
+    assert pair.ctrl.retries_answered == pair.plant.retries > 0
+
+
+def test_missing_controller_stops_the_plant_naming_node_and_step():
+    bus = can.Bus(interface="virtual", channel=f"alone-{uuid.uuid4().hex[:8]}")
+    try:
+        port = Port(bus, CODEC, node="plant")
+        cfg = PlantConfig(period_s=PERIOD, steps=10, start="now", retry_s=0.02,
+                          handshake_timeout_s=0.2)  # fmt: skip
+        with pytest.raises(HandshakeTimeoutError, match=r"plant: no TORQUE_CMD for step 0") as e:
+            NodeLoop(plant_role(port, FakePlant(PERIOD), cfg)).run()
+        assert "retries" in str(e.value) and "no controller heartbeat" in str(e.value)
+    finally:
+        bus.shutdown()
+
+
+def test_controller_that_stops_answering_names_the_step(pairs):
+    def dead_after_7(m):
+        if m.step >= 7:
+            raise SystemExit  # never happens: the node is stopped before
+        return 0.0
+
+    channel = f"mute-{uuid.uuid4().hex[:8]}"
+    pair = pairs(
+        steps=20,
+        plant_kw={"retry_s": 0.02, "handshake_timeout_s": 0.2},
+        ctrl_bus=Lossy(channel, lambda m: m.arbitration_id == CODEC.frame_id("PLANT_MEAS")
+                       and (m.data[7] & 0x0F) == 7),
+        plant_bus=can.Bus(interface="virtual", channel=channel),
+    )  # fmt: skip
+    with pytest.raises(
+        HandshakeTimeoutError, match=r"plant: no TORQUE_CMD for step 7 \(t=0.07 s\)"
+    ):
+        pair.run()
+    assert pair.plant.state == NodeState.FAULT
+
+
+def test_controller_without_plant_times_out_naming_the_next_step():
+    bus_p = can.Bus(interface="virtual", channel="ctl-alone")
+    bus_c = can.Bus(interface="virtual", channel="ctl-alone")
+    try:
+        ctrl_port = Port(bus_c, CODEC, node="controller")
+        config = ControllerConfig(period_s=PERIOD, handshake_timeout_s=0.1)
+        role = ControllerRole(ctrl_port, LAWS["ramp"], config)
+        loop = NodeLoop(role)
+        # One measurement of step 0, then silence.
+        Port(bus_p, CODEC, node="plant").send(
+            "PLANT_MEAS",
+            {"omega_td": 0.0, "tau_td": 0.0, "tau_motor": 0.0, "seq": 0, "running": 1,
+             "watchdog_tripped": 0, "clamped": 0, "cmd_fault": 0},
+        )  # fmt: skip
+        with pytest.raises(HandshakeTimeoutError, match=r"controller: no PLANT_MEAS for step 1"):
+            loop.run()
+    finally:
+        bus_p.shutdown()
+        bus_c.shutdown()
+
+
+class Fuzzer:
+    """A duck-typed node loop that puts garbage and replays on the bus between polls."""
+
+    class _Role:
+        done = False
+
+    def __init__(self, bus, seed=1):
+        self.bus = bus
+        self.rng = random.Random(seed)
+        self.role = self._Role()
+        self.replay = []
+
+    def begin(self):
+        pass
+
+    def end(self, failed=False):
+        pass
+
+    def poll(self, until_ns=None):
+        rng = self.rng
+        ids = [*sorted(CODEC.frame_ids()), 0x7FF, 0x123]
+        n = rng.randrange(8)
+        data = bytes(rng.randrange(256) for _ in range(rng.choice([n, 8])))
+        self.bus.send(can.Message(arbitration_id=rng.choice(ids), data=data, is_extended_id=False))
+        return False
+
+
+def test_garbage_on_the_bus_is_counted_per_kind_and_changes_nothing(pairs):
+    clean = pairs(steps=300).run()
+    noisy = pairs(steps=300)
+    fuzz_bus = can.Bus(interface="virtual", channel=noisy.channel)
+    noisy.buses.append(fuzz_bus)
+    run_in_process([*noisy.loops, Fuzzer(fuzz_bus)])
+    assert [r.torque_nm for r in noisy.records] == [r.torque_nm for r in clean.records]
+    plant_faults = noisy.plant_port.faults.as_dict()
+    ctrl_faults = noisy.ctrl_port.faults.as_dict()
+    assert plant_faults.get("crc", 0) > 0 and plant_faults.get("dlc", 0) > 0
+    assert plant_faults.get("unknown_id", 0) > 0 and plant_faults.get("foreign", 0) > 0
+    assert ctrl_faults.get("dlc", 0) > 0
+    kinds = {"dlc", "crc", "unknown_id", "foreign", "range", "stale", "repeated"}
+    assert set(plant_faults) | set(ctrl_faults) <= kinds
+    # The plant latched cmd_fault in its measurements after the first bad command.
+    assert noisy.plant.cmd_fault
+    assert any(m.cmd_fault for m, _ in noisy.seen) and not any(m.cmd_fault for m, _ in clean.seen)
+
+
+def test_replayed_commands_are_stale_or_repeated(pairs):
+    pair = pairs(steps=50)
+    captured = []
+    pair.ctrl_port.tap = lambda ev: captured.append(ev.message) if ev.direction == "tx" else None
+    replay_bus = can.Bus(interface="virtual", channel=pair.channel)
+    pair.buses.append(replay_bus)
+
+    class Replayer(Fuzzer):
+        def poll(self, until_ns=None):
+            cmds = [m for m in captured if m.arbitration_id == CODEC.frame_id("TORQUE_CMD")]
+            if len(cmds) > 2 and len(cmds) % 3 == 0:
+                self.bus.send(cmds[-2])  # a valid frame, one step old
+            return False
+
+    run_in_process([*pair.loops, Replayer(replay_bus)])
+    assert [r.torque_nm for r in pair.records] == [10.0 * k for k in range(50)]
+    faults = pair.plant_port.faults.as_dict()
+    assert faults.get("repeated", 0) + faults.get("stale", 0) > 0
+    assert set(faults) <= {"repeated", "stale"}
+
+
+def test_bench_control_starts_resets_and_stops_a_node():
+    channel = f"ctrl-{uuid.uuid4().hex[:8]}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    try:
+        plant_port = Port(buses[0], CODEC, node="plant")
+        ctrl_port = Port(buses[1], CODEC, node="controller")
+        bench = Port(buses[2], CODEC, node="bench")
+        plant = plant_role(plant_port, FakePlant(PERIOD), PlantConfig(period_s=PERIOD))
+        ctrl = ControllerRole(ctrl_port, LAWS["ramp"], ControllerConfig(period_s=PERIOD))
+        loops = [NodeLoop(plant), NodeLoop(ctrl)]
+        for loop in loops:
+            loop.begin()
+        assert plant.state == NodeState.READY and not plant.started
+        bench.send("BENCH_CTRL", {"command": int(BenchCommand.START), "counter": 0})
+        for _ in range(200):
+            for loop in loops:
+                loop.poll(0)
+        assert plant.started and plant.k > 10
+        plant.cmd_fault = True
+        bench.send("BENCH_CTRL", {"command": int(BenchCommand.RESET), "counter": 1})
+        bench.send("BENCH_CTRL", {"command": int(BenchCommand.STOP), "counter": 2})
+        for _ in range(50):
+            for loop in loops:
+                if not loop.role.done:
+                    loop.poll(0)
+        assert plant.done and not plant.cmd_fault
+        for loop in loops:
+            loop.end()
+        # Heartbeats went out: READY, RUNNING, then STOPPED at the end.
+        states = []
+        while (f := bench.receive(0)) is not None:
+            if f.name == "HEARTBEAT_PLANT":
+                states.append(NodeState(f.values["state"]))
+        assert states[0] == NodeState.READY and states[-1] == NodeState.STOPPED
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+def test_tap_sees_every_frame_both_ways(pairs):
+    pair = pairs(steps=20)
+    events = []
+    pair.plant_port.tap = events.append
+    pair.run()
+    tx = [e.frame.name for e in events if e.direction == "tx"]
+    rx = [e.frame.name for e in events if e.direction == "rx"]
+    assert tx.count("PLANT_MEAS") == 20 and tx.count("PLANT_TRUTH") == 20
+    assert rx.count("TORQUE_CMD") == 20
+    assert all(e.message.arbitration_id == e.frame.frame_id for e in events)
+
+
+def test_schedule_is_absolute_and_counts_overruns():
+    s = Schedule(10_000_000)
+    s.start(1_000_000_000)
+    assert s.next_deadline_ns == 1_010_000_000
+    assert s.tick(1_010_000_300) == 1
+    assert s.next_deadline_ns == 1_020_000_000  # no drift from the late wake-up
+    assert s.tick(1_045_000_000) == 3  # deadlines 2 and 3 were missed
+    assert s.overruns == 2 and s.next_deadline_ns == 1_050_000_000
+    stats = s.stats()
+    assert stats["ticks"] == 2 and stats["lateness_max_us"] == pytest.approx(5000.0)
+
+
+@pytest.mark.parametrize(
+    ("seq", "estimate", "expected"),
+    [(3, 3.0, 3), (3, 17.9, 19), (0, 31.0, 32), (15, 0.2, -1), (5, 100.0, 101)],
+)
+def test_unwrap_step_picks_the_nearest(seq, estimate, expected):
+    assert unwrap_step(seq, estimate) == expected
