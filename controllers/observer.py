@@ -295,8 +295,17 @@ class LinearPredictor:
         self.lead_steps = int(lead_steps)
         n = model.sections
         tau = model.delay_steps
-        self.hist_len = [math.floor(t) + 2 for t in tau]
-        self.down_len = [self.hist_len[0] + self.lead_steps, *self.hist_len[1:]]
+        # samples kept before e: what the delayed reads need, and any output in the past
+        need_up = [math.floor(t) + 2 for t in tau]
+        need_down = list(need_up)
+        for o in self.outputs:
+            back = 1 - math.floor(o.offset_steps)
+            if o.signal == "up":
+                need_up[o.section] = max(need_up[o.section], back)
+            elif o.signal == "down":
+                need_down[o.section] = max(need_down[o.section], back)
+        self.hist_len = need_up
+        self.down_len = [need_down[0] + self.lead_steps, *need_down[1:]]
         horizon = max(
             math.ceil(o.offset_steps) + 1 for o in self.outputs
         )  # steps simulated after e
@@ -524,3 +533,85 @@ class BoundaryObserver:
     def omega_dh_estimate(self) -> float:
         """Newest ω_DH estimate, rad/s (of the time ``t_k − latency_s``)."""
         return self.hist.omega_dh.at(self.hist.omega_dh.newest)
+
+
+class SecondOrderLowPass:
+    """Second-order Butterworth low-pass with its derivative as an output.
+
+    ``ÿ = ω_c²(x − y) − √2·ω_c·ẏ``, discretised exactly for a zero-order-hold input
+    (2×2 matrix exponential).  The output and its derivative are strictly proper in the
+    input's fast content: the derivative's gain falls as ``ω_c²/ω`` above the cut-off,
+    which is what makes it usable as the "V̇" term of the recursive law.  Group delay at
+    DC: ``√2/ω_c`` (:attr:`delay_s`).
+
+    Parameters
+    ----------
+    cutoff_hz : float
+        Cut-off frequency, Hz.
+    period_s : float
+        Sample period, s.
+    """
+
+    __slots__ = ("_g", "_phi", "delay_s", "rate", "value")
+
+    def __init__(self, cutoff_hz: float, period_s: float) -> None:
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+            raise ConfigError(f"cutoff must be a positive frequency, got {cutoff_hz!r} Hz")
+        wc = 2.0 * math.pi * cutoff_hz
+        a = np.array([[0.0, 1.0], [-wc * wc, -math.sqrt(2.0) * wc]])
+        b = np.array([0.0, wc * wc])
+        # exact ZOH discretisation through the augmented matrix exponential
+        aug = np.zeros((3, 3))
+        aug[:2, :2] = a * period_s
+        aug[:2, 2] = b * period_s
+        e = _expm(aug)
+        self._phi = tuple(map(float, e[:2, :2].ravel()))
+        self._g = (float(e[0, 2]), float(e[1, 2]))
+        self.delay_s = math.sqrt(2.0) / wc
+        #: Filtered value y and its derivative ẏ (units of the input, and per s).
+        self.value: float | None = None
+        self.rate = 0.0
+
+    def reset(self, value: float) -> None:
+        """Start at rest at ``value``."""
+        self.value = value
+        self.rate = 0.0
+
+    def step(self, x: float) -> tuple[float, float]:
+        """Advance one period with input ``x``; return ``(y, ẏ)`` at the end of it."""
+        if self.value is None:
+            self.reset(x)
+        p00, p01, p10, p11 = self._phi
+        y, v = self.value, self.rate
+        self.value = p00 * y + p01 * v + self._g[0] * x
+        self.rate = p10 * y + p11 * v + self._g[1] * x
+        return self.value, self.rate
+
+
+def _expm(m: np.ndarray) -> np.ndarray:
+    """Matrix exponential (scaling and squaring with a Taylor series; small matrices)."""
+    norm = float(np.max(np.sum(np.abs(m), axis=1)))
+    squarings = max(0, math.ceil(math.log2(norm)) + 4) if norm > 0 else 0
+    a = m / (2.0**squarings)
+    out = np.eye(len(m))
+    term = np.eye(len(m))
+    for k in range(1, 20):
+        term = term @ a / k
+        out = out + term
+    for _ in range(squarings):
+        out = out @ out
+    return out
+
+
+def binomial_weights(cutoff_hz: float, period_s: float) -> np.ndarray:
+    """Zero-phase binomial smoothing window with its −3 dB point near ``cutoff_hz``.
+
+    The window ``C(2M, M+m)/4^M`` (m = −M … M) has the real frequency response
+    ``cos^{2M}(π f h)``; M is the smallest whole number that brings the gain at
+    ``cutoff_hz`` to 1/√2 or below (at least 1).  Being real and between 0 and 1 it never
+    turns a compensation into an amplification (``|1 − F| ≤ 1``), unlike a causal filter.
+    """
+    c = math.cos(math.pi * min(cutoff_hz * period_s, 0.5))
+    half = 1 if c <= 0 else max(1, math.ceil(math.log(1 / math.sqrt(2)) / (2 * math.log(c))))
+    w = np.array([math.comb(2 * half, k) for k in range(2 * half + 1)], dtype=float)
+    return w / w.sum()

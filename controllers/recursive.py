@@ -83,8 +83,10 @@ from controllers.observer import (
     CharacteristicModel,
     LinearPredictor,
     PredictorOutput,
+    binomial_weights,
     reconstruct_from_bottom,
 )
+from plant_emulator.params import StringParams
 
 
 @dataclass(frozen=True)
@@ -111,7 +113,7 @@ class RecursiveParams(ControllerParams):
 
     k_d_per_s: float | None = None
     k_0_per_s: float | None = None
-    cutoff_hz: float = 5.0
+    cutoff_hz: float = 10.0
     output_feedback: bool = False
     observer_cutoff_hz: float = 5.0
     noise_rad_s: float = 0.0
@@ -120,7 +122,7 @@ class RecursiveParams(ControllerParams):
         super().__post_init__()
         for name in ("k_d_per_s", "k_0_per_s"):
             value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
+            if value is not None and not math.isfinite(value):
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
         for name in ("cutoff_hz", "observer_cutoff_hz"):
             value = getattr(self, name)
@@ -128,6 +130,20 @@ class RecursiveParams(ControllerParams):
                 raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
         if not (math.isfinite(self.noise_rad_s) and self.noise_rad_s >= 0):
             raise ConfigError(f"noise_rad_s must be a finite number >= 0, got {self.noise_rad_s!r}")
+
+
+def default_bha_rate_per_s(string: StringParams) -> float:
+    """Default closed-loop BHA rate λ = a + K_D, 1/s: 2.5·ζ₁/(I_BHA + I_N).
+
+    ``ζ₁/(I_BHA + I_N)`` (I_N: inertia of the bottom section) is the rate at which the
+    top section's impedance can move the lower inertia; faster targets saturate the
+    30 kN·m drive after a break-away.  The factor 2.5 comes from a sweep of
+    λ ∈ {1, 2, 3, 4, 6, 10} 1/s on paper-b and paper-c with disturbance rejection (best
+    residual oscillation and fewest re-sticks at 3-4 1/s; see tests/controllers).
+    """
+    lower = string.sections[-1]
+    inertia = string.bha_inertia_kgm2 + lower.inertia_per_length_kgm * lower.length_m
+    return 2.5 * string.sections[0].impedance_nms / inertia
 
 
 class Recursive(Controller):
@@ -142,7 +158,16 @@ class Recursive(Controller):
         h = context.period_s
         m = CharacteristicModel.of(context.string, h)
         self.model = m
-        self.k_d_per_s = 0.5 * m.bha_rate_per_s if params.k_d_per_s is None else params.k_d_per_s
+        self.k_d_per_s = (
+            default_bha_rate_per_s(context.string) - m.bha_rate_per_s
+            if params.k_d_per_s is None
+            else params.k_d_per_s
+        )
+        if not m.bha_rate_per_s + self.k_d_per_s > 0:
+            raise ConfigError(
+                f"k_d_per_s={self.k_d_per_s!r}: the BHA rate a + K_D must be > 0 "
+                f"(a = ζ_N/I_BHA = {m.bha_rate_per_s:.4g} 1/s)"
+            )
         self.k_0_per_s = 1.0 / (5.0 * h) if params.k_0_per_s is None else params.k_0_per_s
         if self.k_0_per_s * h >= 1.0:
             raise ConfigError(f"k_0_per_s={self.k_0_per_s!r}: K_0·h must stay below 1 (h = {h} s)")
@@ -163,22 +188,31 @@ class Recursive(Controller):
             ahead = 0
             lead = 0
         self._ahead = ahead
+        # predictor outputs, each at t_k and t_{k+1} (the target's motion gives ω̇*):
         # ω_DH at t + t_tot; β^{i+1} at the junction i→i+1 at t + T_i (up[i+1] read
-        # t_{i+1} earlier); β¹(t, 0) = up[0](t − t_1) at t_k and t_{k+1}
-        outputs = [PredictorOutput("omega_dh", 0, ahead + m.total_delay_steps)]
-        for i in range(n - 1):
-            outputs.append(
-                PredictorOutput("up", i + 1, ahead + m.partial_delay_steps(i) - tau[i + 1])
-            )
-        outputs.append(PredictorOutput("up", 0, ahead - tau[0]))
-        outputs.append(PredictorOutput("up", 0, ahead + 1 - tau[0]))
+        # t_{i+1} earlier) and β¹(·, 0) = up[0](· − t_1), each at M samples either side
+        # for the zero-phase smoothing
+        self._smooth = binomial_weights(params.cutoff_hz, h)
+        half = len(self._smooth) // 2
+        self._half = half
+        outputs = [
+            PredictorOutput("omega_dh", 0, ahead + m.total_delay_steps),
+            PredictorOutput("omega_dh", 0, ahead + 1 + m.total_delay_steps),
+        ]
+        centres = [ahead + m.partial_delay_steps(i) - tau[i + 1] for i in range(n - 1)]
+        centres.append(ahead - tau[0])
+        for i, centre in enumerate(centres):
+            section = (i + 1) % n  # junction i reads up[i+1]; the last block is the top
+            for j in range(-half, half + 2):
+                outputs.append(PredictorOutput("up", section, centre + j))
+        self._rows_per_beta = 2 * half + 2
         self.predictor = LinearPredictor(m, outputs, lead)
+        # sensitivity of V_1 to d (per N·m) at t_k and t_{k+1}: the part due to d̂
         d_w = self.predictor.d_weights
-        self._g_d = self._chain(float(d_w[0]), d_w[1:n], 0.0, 0.0, 1.0)
-        self._lp_tc_s = 1.0 / (2.0 * math.pi * params.cutoff_hz)
-        self._lp_gain = 1.0 - math.exp(-h / self._lp_tc_s)
-        self._v1_f: float | None = None  # low-passed V_1 (nominal part), rad/s
-        self._v1_d_f = 0.0  # low-passed disturbance part of V_1, rad/s
+        self._g_d = self._chain(float(d_w[0]), self._smoothed(d_w, 0), 0.0, 0.0, 1.0)
+        self._g_d_next = self._chain(float(d_w[1]), self._smoothed(d_w, 1), 0.0, 0.0, 1.0)
+        self._err_gain = 1.0 - math.exp(-2.0 * math.pi * params.cutoff_hz * h)
+        self._err_f = 0.0  # low-passed measured-minus-model β at the top, rad/s
         self._u_d = 0.0  # mode-2 disturbance torque of this step, N·m
         self._k = -1
         self._rng = np.random.default_rng(context.seed)
@@ -197,21 +231,31 @@ class Recursive(Controller):
     @property
     def preview_s(self) -> float:
         """The BHA target is the reference ``t_tot`` (plus the filter's lag) ahead."""
-        return self._t_tot + self._lp_tc_s
+        return self._t_tot
 
     def _downhole_speed_rad_s(self, meas: Measurement) -> float:
         if self.observer is not None:
             return self.observer.omega_dh_estimate()
         return meas.omega_dh_rad_s
 
-    def _enter_cancel(self, t_s: float) -> None:
-        self._y_d = 0.0
-
     def _disturbance_torque(self, d_hat_nm: float, meas: Measurement, t_s: float) -> float:
         # eqs 51-53, computed in _step with the same d̂ (linear in d̂)
         return self._u_d
 
     # ------------------------------------------------------------------ the law
+    def _smoothed(self, values: np.ndarray, lead_step: int) -> list[float]:
+        """Smoothed β of every junction and the top (last) at t_k (0) or t_{k+1} (1)."""
+        w = self._smooth
+        n = self.model.sections
+        if lead_step == 0:
+            return [float(w @ values[self._beta_block(i)][:-1]) for i in range(n)]
+        return [float(w @ values[self._beta_block(i)][1:]) for i in range(n)]
+
+    def _beta_block(self, i: int) -> slice:
+        """Rows of the predictor outputs for the smoothed β of junction i (N−1: the top)."""
+        start = 2 + i * self._rows_per_beta
+        return slice(start, start + self._rows_per_beta)
+
     def _chain(
         self,
         omega_pred: float,
@@ -245,52 +289,55 @@ class Recursive(Controller):
         else:
             self.observer.step(w_td, meas.tau_motor_nm)
             e = self._k - self._ahead
-        # the reference is read T_f later: the low-pass on V_1 delays it by T_f
-        s = t_s + self._t_tot + self._lp_tc_s
+        s = t_s + self._t_tot
         ref = self.context.reference
-        w_ref = ref.value(s)
-        dw_ref = ref.derivative(s, 1)
+        w_ref, w_ref_next = ref.value(s), ref.value(s + h)
+        dw_ref, dw_ref_next = ref.derivative(s, 1), ref.derivative(s + h, 1)
         d_visc = m.viscous_nms * w_ref
         n = m.sections
         if e >= 0:
             pred = self.predictor.predict(self._hist, e, d_visc)
         else:
             pred = np.zeros(len(self.predictor.outputs))
+        # the upgoing waves, predicted around the times they are needed and smoothed
+        # with zero phase: the law leaves alone the band the 10-ms model cannot
+        # represent (the top drive reflects it there, as a stiff drive does) without
+        # the lag that would turn the junction compensation into an amplification
+        now = self._smoothed(pred, 0)
+        nxt = self._smoothed(pred, 1)
         omega_pred = float(pred[0])
-        v1 = self._chain(omega_pred, pred[1:n], w_ref, dw_ref, d_visc)
-        # low-pass on V_1: its derivative, the non-strictly-proper term, is the filter's
-        if self._v1_f is None:
-            self._v1_f = v1
-        self._v1_f += self._lp_gain * (v1 - self._v1_f)
-        dv1 = (v1 - self._v1_f) / self._lp_tc_s
-        beta_model, beta_model_next = float(pred[n]), float(pred[n + 1])
+        v1 = self._chain(omega_pred, now[:-1], w_ref, dw_ref, d_visc)
+        v1_next = self._chain(float(pred[1]), nxt[:-1], w_ref_next, dw_ref_next, d_visc)
+        beta_s, beta_s_next = now[-1], nxt[-1]
+        beta_raw = float(pred[self._beta_block(n - 1)][self._half])
         if self.observer is None:
-            beta_top = w_td - meas.tau_td_nm / z1  # measured
+            beta_meas = w_td - meas.tau_td_nm / z1
+            tau_top = meas.tau_td_nm
+            # the model's error on β at the top, measured, low-passed (first order)
+            self._err_f += self._err_gain * ((beta_meas - beta_raw) - self._err_f)
         else:
-            beta_top = beta_model
-        # the upgoing wave's motion from the model, one step ahead (not differentiated
-        # from a measurement): the top drive absorbs it instead of reflecting it
-        dbeta = (beta_model_next - beta_model) / h
-        x = 0.5 * (self._v1_f + beta_top)
-        tau_top = z1 * (w_td - beta_top)
+            beta_meas = beta_s  # no measured β: the model alone
+            tau_top = z1 * (w_td - beta_s)
+        # α¹(0) = 2ω_TD − β¹(0) follows V_1 when ω_TD follows x; ẋ (the V̇ term) from
+        # the smoothed predictions one step ahead
+        x = 0.5 * (v1 + beta_s + self._err_f)
+        dx = 0.5 * ((v1_next - v1) + (beta_s_next - beta_s)) / h
         i_td = m.top_drive_inertia_kgm2
-        u = tau_top + i_td * (0.5 * (dv1 + dbeta) + self.k_0_per_s * (x - w_td))
-        # eqs 51-53: the part of V_1 due to d̂ (linear), same filter and top-drive law
+        u = tau_top + i_td * (dx + self.k_0_per_s * (x - w_td))
+        # eqs 51-53: the part of V_1 due to d̂ (linear in d̂), through the same
+        # top-drive law; returned by the hook so mode 2 adds it
         d_hat = self.disturbance_estimate_nm
-        if d_hat != 0.0:
-            v1_d = self._g_d * d_hat
-            self._v1_d_f += self._lp_gain * (v1_d - self._v1_d_f)
-            dv1_d = (v1_d - self._v1_d_f) / self._lp_tc_s
-            self._u_d = i_td * (0.5 * dv1_d + 0.5 * self.k_0_per_s * self._v1_d_f)
-        else:
-            self._u_d = 0.0
+        v1_d, v1_d_next = self._g_d * d_hat, self._g_d_next * d_hat
+        self._u_d = i_td * (0.5 * (v1_d_next - v1_d) / h + 0.5 * self.k_0_per_s * v1_d)
+        d_part = v1_d
         self._record(
             reference_rad_s=w_ref,
-            omega_dh_pred_rad_s=omega_pred,
-            v1_rad_s=v1,
-            beta_top_rad_s=beta_top,
-            v1_filtered_rad_s=self._v1_f,
-            target_omega_td_rad_s=x,
+            omega_dh_pred_rad_s=omega_pred + float(self.predictor.d_weights[0]) * d_hat,
+            v1_rad_s=v1 + d_part,
+            beta_top_rad_s=beta_meas,
+            beta_model_rad_s=beta_s,
+            beta_error_rad_s=self._err_f,
+            target_omega_td_rad_s=x + 0.5 * d_part,
             pipe_torque_nm=tau_top,
             disturbance_torque_nm=self._u_d,
         )
