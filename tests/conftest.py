@@ -99,3 +99,9 @@ def no_leaks(request):
         problems.append(f"child processes: {sorted(new_children())}")
     if problems:
         pytest.fail("test leaked " + "; ".join(problems), pytrace=False)
+
+
+# --- vcan gate (issue 6) -----------------------------------------------------------------
+# Tests marked ``vcan`` skip without a real SocketCAN vcan0, or fail when
+# DRILLBENCH_REQUIRE_VCAN=1 (inside the VM of scripts/vcan_vm.py).  Logic: tests/vcan/gate.py.
+pytest_plugins = ["tests.vcan.gate"]

@@ -1,0 +1,677 @@
+#!/usr/bin/env python3
+"""Run the pytest tests marked ``vcan`` on a real SocketCAN vcan0 inside a QEMU micro-VM.
+
+Why: this machine's kernel (and CI's) has no CAN support, so the socketcan path can only
+run on a kernel we bring ourselves.  The VM boots the installed stock Debian kernel
+(``linux-image-amd64``) with a tiny busybox initramfs that loads the virtio, 9p, overlay
+and CAN modules, mounts the host's root read-only over 9p under a tmpfs overlay, chroots
+into it (so the project's own venv, iproute2 and can-utils are the host's), creates
+vcan0 and runs ``python -m pytest -m vcan``.  The exit status comes back on a second,
+writable 9p share; the console is streamed to stdout.
+
+Exit status: pytest's own status from inside the VM; 1 if the VM failed to boot, hung,
+or pytest selected no test; 2 for bad usage (a missing package or file, bad options).
+Standard library only, so it runs with any ``python3``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import lzma
+import os
+import re
+import selectors
+import shlex
+import shutil
+import signal
+import stat
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+MARK = "DRILLBENCH-VM:"  # prefix of the lines init and the guest script print for us
+
+# Modules to load, by name; their dependencies are resolved from modules.dep.
+# overlay gives the chroot a writable root; can_bcm serves python-can's send_periodic.
+# Not -M microvm: it has no HPET or PM timer, so under TCG a failed PIT calibration of the
+# TSC (seen about one boot in three here) leaves the kernel hanging before init.
+MODULES = ["virtio_pci", "9pnet_virtio", "9p", "overlay", "can_raw", "can_bcm", "vcan"]
+MACHINES = ["pc", "q35"]
+
+# Host environment passed into the guest: OpenBLAS needs these on some CPUs (see env docs).
+PASS_ENV = ["OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "CI", "DRILLBENCH_CI"]
+
+
+class UsageError(Exception):
+    """Bad usage or a missing prerequisite: reported in one line, exit status 2."""
+
+
+@dataclass
+class Kernel:
+    version: str
+    image: Path
+    modules_dir: Path
+
+
+# --------------------------------------------------------------------------- host checks
+
+
+def find_qemu() -> str:
+    qemu = shutil.which("qemu-system-x86_64")
+    if qemu is None:
+        raise UsageError("qemu-system-x86_64 not found: install the Debian package qemu-system-x86")
+    return qemu
+
+
+def find_busybox() -> Path:
+    for cand in ("/bin/busybox", "/usr/bin/busybox"):
+        p = Path(cand)
+        if p.is_file() and not _has_interpreter(p.read_bytes()):
+            return p
+    raise UsageError("static busybox not found: install the Debian package busybox-static")
+
+
+def _has_interpreter(elf: bytes) -> bool:
+    """Whether a 64-bit ELF is dynamically linked (has PT_INTERP): the initramfs has no libc."""
+    if elf[:5] != b"\x7fELF\x02":
+        return True  # not an x86-64 ELF: unusable either way
+    phoff, phentsize, phnum = (
+        int.from_bytes(elf[0x20:0x28], "little"),
+        int.from_bytes(elf[0x36:0x38], "little"),
+        int.from_bytes(elf[0x38:0x3A], "little"),
+    )
+    pt_interp = 3
+    return any(
+        int.from_bytes(elf[phoff + i * phentsize : phoff + i * phentsize + 4], "little")
+        == pt_interp
+        for i in range(phnum)
+    )
+
+
+def find_kernel(explicit: str | None) -> Kernel:
+    """The newest /boot/vmlinuz-* that has a matching /lib/modules/<version>/modules.dep."""
+    if explicit:
+        candidates = [Path(explicit)]
+    else:
+        candidates = sorted(Path("/boot").glob("vmlinuz-*"), key=_version_key, reverse=True)
+    for image in candidates:
+        version = image.name.removeprefix("vmlinuz-")
+        moddir = Path("/lib/modules") / version
+        if image.is_file() and (moddir / "modules.dep").is_file():
+            if not os.access(image, os.R_OK):
+                raise UsageError(f"{image} is not readable: run as root (Debian makes it 0600)")
+            return Kernel(version, image, moddir)
+    if explicit:
+        raise UsageError(f"{explicit}: no such kernel, or no /lib/modules/<version> for it")
+    raise UsageError(
+        "no kernel in /boot with its modules: install the Debian package linux-image-amd64"
+    )
+
+
+def _version_key(p: Path) -> list[int]:
+    return [int(n) for n in re.findall(r"\d+", p.name)]
+
+
+def resolve_modules(moddir: Path, wanted: list[str]) -> list[Path]:
+    """Module files for ``wanted`` and their dependencies, each after its dependencies."""
+    deps: dict[str, tuple[str, list[str]]] = {}
+    for line in (moddir / "modules.dep").read_text().splitlines():
+        path, _, rest = line.partition(":")
+        deps[_modname(path)] = (path, [_modname(d) for d in rest.split()])
+    builtin = set()
+    if (moddir / "modules.builtin").is_file():
+        builtin = {_modname(x) for x in (moddir / "modules.builtin").read_text().split()}
+    order: list[Path] = []
+    seen: set[str] = set()
+
+    def visit(name: str) -> None:
+        if name in seen:
+            return
+        seen.add(name)
+        if name not in deps:
+            if name in builtin:
+                return  # compiled into this kernel: nothing to load
+            raise UsageError(f"kernel module {name} not found in {moddir}")
+        path, needs = deps[name]
+        for dep in needs:
+            visit(dep)
+        order.append(moddir / path)
+
+    for name in wanted:
+        visit(name.replace("-", "_"))
+    return order
+
+
+def _modname(path: str) -> str:
+    name = Path(path).name
+    name = re.sub(r"\.ko(\.(xz|zst|gz))?$", "", name)
+    return name.replace("-", "_")
+
+
+def read_module(path: Path) -> bytes:
+    """The module's ELF bytes: busybox insmod cannot decompress, so the host does."""
+    data = path.read_bytes()
+    if path.suffix == ".xz":
+        return lzma.decompress(data)
+    if path.suffix == ".gz":
+        import gzip
+
+        return gzip.decompress(data)
+    if path.suffix == ".zst":
+        zstd = shutil.which("zstd")
+        if zstd is None:
+            raise UsageError(f"{path} is zstd-compressed: install the Debian package zstd")
+        return subprocess.run([zstd, "-dc", str(path)], capture_output=True, check=True).stdout
+    return data
+
+
+# --------------------------------------------------------------------------- initramfs
+
+
+class Cpio:
+    """A minimal writer of the "newc" cpio format the kernel unpacks as initramfs."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+        self.ino = 1
+
+    def _entry(
+        self, name: str, mode: int, data: bytes = b"", rdev: tuple[int, int] = (0, 0)
+    ) -> None:
+        fields = [self.ino, mode, 0, 0, 1, 0, len(data), 0, 0, rdev[0], rdev[1], len(name) + 1, 0]
+        self.ino += 1
+        self.buf += b"070701" + b"".join(b"%08X" % f for f in fields) + name.encode() + b"\0"
+        self._pad()
+        self.buf += data
+        self._pad()
+
+    def _pad(self) -> None:
+        self.buf += b"\0" * (-len(self.buf) % 4)
+
+    def dir(self, name: str) -> None:
+        self._entry(name, stat.S_IFDIR | 0o755)
+
+    def file(self, name: str, data: bytes, mode: int = 0o644) -> None:
+        self._entry(name, stat.S_IFREG | mode, data)
+
+    def symlink(self, name: str, target: str) -> None:
+        self._entry(name, stat.S_IFLNK | 0o777, target.encode())
+
+    def chardev(self, name: str, major: int, minor: int) -> None:
+        self._entry(name, stat.S_IFCHR | 0o600, rdev=(major, minor))
+
+    def finish(self) -> bytes:
+        self._entry("TRAILER!!!", 0)
+        return bytes(self.buf)
+
+
+# The VM's /init (busybox sh).  It never returns: on any failure it says so and powers off;
+# the host then finds no exit status and fails with the console log.
+INIT = r"""#!/bin/busybox sh
+/bin/busybox mkdir -p /proc /sys /dev /host /rw /newroot /results
+/bin/busybox --install -s /bin
+export PATH=/bin
+mount -t proc proc /proc
+mount -t sysfs sys /sys
+mount -t devtmpfs dev /dev
+up() { cut -d' ' -f1 /proc/uptime; }
+die() { echo "MARK FAILED: $*"; sync; poweroff -f; sleep 10; }
+echo "MARK init started at uptime $(up) s"
+for m in $(cat /modules.order); do
+  insmod "/lib/modules/$m" || die "insmod $m"
+done
+mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose,msize=512000 hostroot /host \
+  || die "mount host root over 9p"
+mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000 results /results \
+  || die "mount results share over 9p"
+# Writes land in a tmpfs upper layer: the host's files are never touched.
+mount -t tmpfs -o size=75% rw /rw
+mkdir -p /rw/upper /rw/work
+mount -t overlay -o lowerdir=/host,upperdir=/rw/upper,workdir=/rw/work root /newroot \
+  || die "mount overlay root"
+for d in /proc /sys /dev /tmp /run; do mkdir -p /newroot$d; done
+mount -t proc proc /newroot/proc
+mount -t sysfs sys /newroot/sys
+mount -t devtmpfs dev /newroot/dev
+mkdir -p /newroot/dev/pts /newroot/dev/shm
+mount -t devpts devpts /newroot/dev/pts
+mount -t tmpfs shm /newroot/dev/shm
+mount -t tmpfs tmp /newroot/tmp
+mount -t tmpfs run /newroot/run
+mkdir -p /newroot/run/vcan-vm
+mount --move /results /newroot/run/vcan-vm
+echo "MARK root ready at uptime $(up) s"
+chroot /newroot /bin/sh /run/vcan-vm/guest.sh
+echo "MARK guest script ended at uptime $(up) s"
+sync
+umount /newroot/run/vcan-vm
+poweroff -f
+""".replace("MARK", MARK)
+
+
+def build_initramfs(kernel: Kernel, busybox: Path, modules: list[Path], cache: Path) -> Path:
+    """Build (or reuse) the initramfs; keyed by everything that goes into it."""
+    key = hashlib.sha256()
+    for part in [INIT.encode(), busybox.read_bytes(), *(str(m).encode() for m in modules)]:
+        key.update(part)
+    for m in modules:
+        key.update(str(m.stat().st_mtime_ns).encode())
+    out = cache / f"initramfs-{kernel.version}-{key.hexdigest()[:12]}.cpio"
+    if out.is_file():
+        return out
+    cpio = Cpio()
+    for d in (
+        "bin",
+        "dev",
+        "lib",
+        "lib/modules",
+        "proc",
+        "sys",
+        "host",
+        "rw",
+        "newroot",
+        "results",
+    ):
+        cpio.dir(d)
+    cpio.chardev("dev/console", 5, 1)  # init's stdin/stdout before devtmpfs is mounted
+    cpio.file("bin/busybox", busybox.read_bytes(), 0o755)
+    cpio.symlink("bin/sh", "busybox")
+    names = []
+    for m in modules:
+        name = re.sub(r"\.(xz|zst|gz)$", "", m.name)
+        cpio.file(f"lib/modules/{name}", read_module(m))
+        names.append(name)
+    cpio.file("modules.order", ("\n".join(names) + "\n").encode())
+    cpio.file("init", INIT.encode(), 0o755)
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_bytes(cpio.finish())
+    tmp.replace(out)  # atomic: concurrent runs never see half a file
+    for old in cache.glob("initramfs-*.cpio"):  # stale builds (another kernel or init)
+        if old != out:
+            old.unlink(missing_ok=True)
+    return out
+
+
+def guest_script(python: str, pytest_args: list[str], results: str, before: str = "") -> str:
+    """The script run inside the chroot: vcan0 up, then pytest; its status to the share."""
+    env = {
+        "PATH": "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
+        "HOME": "/root",
+        "LANG": "C.UTF-8",
+        "COLUMNS": "120",
+        "DRILLBENCH_REQUIRE_VCAN": "1",  # inside the VM a missing vcan0 is a failure
+        "DRILLBENCH_IN_VM": "1",
+        "PYTHONUNBUFFERED": "1",
+    }
+    # The guest console is a tty: colours only if ours is one too (CI logs stay plain).
+    env["TERM"] = os.environ.get("TERM", "dumb") if sys.stdout.isatty() else "dumb"
+    env.update({k: os.environ[k] for k in PASS_ENV if k in os.environ})
+    exports = "\n".join(f"export {k}={shlex.quote(v)}" for k, v in env.items())
+    # Bytecode is written (to the tmpfs overlay): the project's modules are then compiled
+    # once per VM run, not once per child process, which under emulation costs seconds.
+    exports += "\nunset PYTHONDONTWRITEBYTECODE"
+    cmd = shlex.join(
+        [
+            python,
+            "-m",
+            "pytest",
+            "-m",
+            "vcan",
+            "-v",
+            f"--junitxml={results}/junit.xml",
+            "-o",
+            "junit_family=xunit1",  # keeps record_property (the ping-pong's round-trip times)
+            *pytest_args,
+        ]
+    )
+    r = shlex.quote(results)
+    return f"""set -u
+{exports}
+up() {{ cut -d' ' -f1 /proc/uptime; }}
+fail() {{ echo "{MARK} FAILED: $*"; exit 1; }}
+command -v ip >/dev/null || fail "no ip command in the host root: install iproute2"
+ip link add dev vcan0 type vcan || fail "ip link add dev vcan0 type vcan"
+ip link set up vcan0 || fail "ip link set up vcan0"
+ip -details link show vcan0
+echo "{MARK} vcan0 up at uptime $(up) s; running: {cmd}"
+cd {shlex.quote(str(REPO))} || fail "cd {REPO}"
+{before}
+{cmd}
+rc=$?
+echo "$rc" > {r}/rc.tmp && mv {r}/rc.tmp {r}/rc
+echo "{MARK} pytest exit status $rc at uptime $(up) s"
+"""
+
+
+def vcan_test_files(python: str) -> list[str]:
+    """Files that hold tests marked vcan, collected on the host.
+
+    Why: collecting the whole suite imports every module, which takes about a second here
+    and a minute under emulation.  Empty if the host collection fails or finds nothing:
+    the VM then collects everything itself and reports that error or "no test" there.
+    """
+    try:
+        proc = subprocess.run(
+            [
+                python,
+                "-m",
+                "pytest",
+                "--collect-only",
+                "-q",
+                "-m",
+                "vcan",
+                "-p",
+                "no:cacheprovider",
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return []
+    if proc.returncode != 0:
+        return []
+    return sorted({line.split("::", 1)[0] for line in proc.stdout.splitlines() if "::" in line})
+
+
+# --------------------------------------------------------------------------- running
+
+
+def qemu_command(
+    qemu: str, kernel: Kernel, initrd: Path, results: Path, args: argparse.Namespace
+) -> list[str]:
+    fs_dev = "virtio-9p-pci"
+    append = (
+        "console=ttyS0 quiet loglevel=3 panic=-1 mitigations=off nokaslr "
+        "random.trust_cpu=on tsc=reliable rdinit=/init"
+    )
+    return [
+        qemu, "-M", args.machine,
+        "-accel", "tcg",  # KVM guests hang at boot on this host; TCG boots in seconds
+        "-cpu", args.cpu,
+        "-m", args.memory, "-smp", str(args.smp),
+        "-nodefaults", "-no-user-config", "-display", "none", "-no-reboot",
+        "-serial", "stdio", "-monitor", "none",
+        "-nic", "none",  # the VM needs no network, and must send none
+        "-kernel", str(kernel.image), "-initrd", str(initrd), "-append", append,
+        "-fsdev", "local,id=hostroot,path=/,security_model=none,readonly=on,multidevs=remap",
+        "-device", f"{fs_dev},fsdev=hostroot,mount_tag=hostroot",
+        "-fsdev", f"local,id=results,path={results},security_model=none",
+        "-device", f"{fs_dev},fsdev=results,mount_tag=results",
+    ]  # fmt: skip
+
+
+class Console:
+    """Streams the VM's serial console to stdout and a log file, noting marker times."""
+
+    def __init__(self, log: Path, echo: bool) -> None:
+        self.log = log.open("w", encoding="utf-8", errors="replace")
+        self.echo = echo
+        self.lines: list[str] = []
+        self.partial = b""
+
+    def feed(self, data: bytes) -> list[str]:
+        self.partial += data
+        *done, self.partial = self.partial.split(b"\n")
+        out = []
+        for raw in done:
+            line = raw.decode("utf-8", "replace").rstrip("\r")
+            self.lines.append(line)
+            self.log.write(line + "\n")
+            if self.echo:
+                sys.stdout.write(line + "\n")
+            out.append(line)
+        self.log.flush()
+        if self.echo:
+            sys.stdout.flush()
+        return out
+
+    def close(self) -> None:
+        if self.partial:
+            self.feed(b"\n")
+        self.log.close()
+
+
+def run_vm(
+    cmd: list[str], console: Console, boot_timeout: float, timeout: float
+) -> tuple[str, dict[str, float]]:
+    """Run QEMU until it exits or a deadline passes; returns (outcome, marker times)."""
+    t0 = time.monotonic()
+    times: dict[str, float] = {}
+    proc = subprocess.Popen(
+        cmd,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    assert proc.stdout is not None
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    outcome = "exited"
+    try:
+        while True:
+            now = time.monotonic() - t0
+            if "root" not in times and now > boot_timeout:
+                outcome = f"did not boot within {boot_timeout:.0f} s"
+                break
+            if now > timeout:
+                outcome = f"did not finish within {timeout:.0f} s"
+                break
+            if not sel.select(timeout=0.5):
+                continue
+            data = os.read(proc.stdout.fileno(), 65536)
+            if not data:
+                break  # QEMU closed its output: it is exiting
+            for line in console.feed(data):
+                if MARK not in line:
+                    continue
+                stamp = time.monotonic() - t0
+                if "init started" in line:
+                    times.setdefault("init", stamp)
+                elif "root ready" in line:
+                    times.setdefault("root", stamp)
+                elif "vcan0 up" in line:
+                    times.setdefault("vcan", stamp)
+                elif "pytest exit status" in line:
+                    times.setdefault("pytest", stamp)
+    finally:
+        sel.close()
+        if proc.poll() is None and outcome == "exited":
+            try:
+                proc.wait(timeout=20)  # output closed: give QEMU a moment to exit
+            except subprocess.TimeoutExpired:
+                outcome = "hung at power-off"
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        rest = proc.stdout.read()
+        if rest:
+            console.feed(rest)
+        proc.stdout.close()
+    times["total"] = time.monotonic() - t0
+    return outcome, times
+
+
+def junit_summary(path: Path) -> tuple[dict[str, int], list[str]]:
+    """Counts and per-test lines (with recorded properties) from pytest's junit XML."""
+    counts = {"passed": 0, "failed": 0, "skipped": 0, "errors": 0}
+    lines: list[str] = []
+    if not path.is_file():
+        return counts, lines
+    for case in ET.parse(path).getroot().iter("testcase"):
+        kinds = {child.tag for child in case}
+        if "error" in kinds:
+            state = "errors"
+        elif "failure" in kinds:
+            state = "failed"
+        elif "skipped" in kinds:
+            state = "skipped"
+        else:
+            state = "passed"
+        counts[state] += 1
+        props = [f"{p.get('name')}={p.get('value')}" for p in case.iter("property")]
+        name = "::".join(x for x in (case.get("classname"), case.get("name")) if x)
+        lines.append(
+            f"  {state.upper():7} {name} ({float(case.get('time', 0)):.2f} s)"
+            + (f"  [{', '.join(props)}]" if props else "")
+        )
+    return counts, lines
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="scripts/vcan_vm.py",
+        description="Run the pytest tests marked vcan inside a QEMU VM with a real vcan0.",
+        epilog="Arguments after -- go to pytest (e.g. -- -k pingpong). "
+        "Exit status: pytest's; 1 VM failure or no test selected; 2 bad usage.",
+    )
+    p.add_argument("--kernel", help="kernel image (default: newest /boot/vmlinuz-* with modules)")
+    p.add_argument("--python", help="guest interpreter (default: the repo's .venv/bin/python)")
+    p.add_argument(
+        "--machine",
+        default="pc",
+        choices=MACHINES,
+        help="QEMU machine type (default: pc)",
+    )
+    p.add_argument("--cpu", default="max", help="QEMU CPU model (default: max)")
+    p.add_argument("--memory", default="2G", help="VM memory (default: 2G)")
+    p.add_argument("--smp", type=int, default=2, help="VM CPUs (default: 2)")
+    p.add_argument(
+        "--boot-timeout",
+        type=float,
+        default=45.0,
+        help="seconds until the VM's root must be ready, else one retry (default: 45)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=220.0,
+        help="seconds for the whole VM part, retry included (default: 220)",
+    )
+    p.add_argument(
+        "--cache",
+        default=str(REPO / ".ci" / "vm-cache"),
+        help="initramfs cache and run folders (default: .ci/vm-cache)",
+    )
+    p.add_argument("--keep", action="store_true", help="keep the run folder even on success")
+    p.add_argument("--quiet", action="store_true", help="print the console only if the run fails")
+    p.add_argument(
+        "--before", default="", help="shell command run in the VM before pytest (for diagnostics)"
+    )
+    p.add_argument("pytest_args", nargs="*", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.smp < 1 or args.timeout <= 0 or args.boot_timeout <= 0:
+        p.error("--smp, --timeout and --boot-timeout must be positive")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    say = lambda msg: print(f"vcan-vm: {msg}", flush=True)  # noqa: E731
+    try:
+        qemu = find_qemu()
+        busybox = find_busybox()
+        kernel = find_kernel(args.kernel)
+        modules = resolve_modules(kernel.modules_dir, MODULES)
+        python = args.python or str(REPO / ".venv" / "bin" / "python")
+        if not os.access(python, os.X_OK):
+            raise UsageError(
+                f"{python} not found: create the venv (python3 -m venv .venv && "
+                ".venv/bin/pip install -e '.[test]') or pass --python"
+            )
+        cache = Path(args.cache).resolve()
+        t_build = time.monotonic()
+        initrd = build_initramfs(kernel, busybox, modules, cache)
+        t_build = time.monotonic() - t_build
+    except UsageError as exc:
+        print(f"vcan-vm: error: {exc}", file=sys.stderr)
+        return 2
+
+    say(
+        f"kernel {kernel.version}, {len(modules)} modules, initramfs {initrd.name} "
+        f"({t_build:.2f} s), machine {args.machine}"
+    )
+    pytest_args = args.pytest_args
+    if not pytest_args:  # an explicit selection after -- is the user's to make
+        pytest_args = vcan_test_files(python)
+        say(f"tests marked vcan are in: {' '.join(pytest_args) or '(host collection failed)'}")
+    deadline = time.monotonic() + args.timeout
+    for attempt in (1, 2):
+        run_dir = Path(tempfile.mkdtemp(prefix="run-", dir=cache))
+        guest = "/run/vcan-vm"  # where init mounts the results share inside the chroot
+        script = guest_script(python, pytest_args, guest, args.before)
+        (run_dir / "guest.sh").write_text(script)
+        cmd = qemu_command(qemu, kernel, initrd, run_dir, args)
+        say(f"booting (attempt {attempt}, run folder {run_dir}): {shlex.join(cmd)}")
+        console = Console(run_dir / "console.log", echo=not args.quiet)
+        left = deadline - time.monotonic()
+        outcome, times = run_vm(cmd, console, min(args.boot_timeout, left), left)
+        console.close()
+        # A boot that hangs before any test ran is retried once (a TCG timing flake);
+        # a VM that exits on its own, or hangs later, is a real failure.
+        if attempt == 1 and outcome.startswith("did not boot") and "root" not in times:
+            say(f"the VM {outcome}; console tail, then one retry:")
+            print("\n".join(console.lines[-40:]), flush=True)
+            continue
+        break
+
+    rc_file = run_dir / "rc"
+    rc_text = rc_file.read_text().strip() if rc_file.is_file() else ""
+    counts, lines = junit_summary(run_dir / "junit.xml")
+    if lines:
+        say("tests run inside the VM:")
+        for line in lines:
+            print(line)
+    labels = {
+        "init": "kernel booted",
+        "root": "root ready",
+        "vcan": "vcan0 up",
+        "pytest": "pytest done",
+    }
+    phases = [f"{label} {times[k]:.1f} s" for k, label in labels.items() if k in times]
+    seen = ", ".join(phases) or "no progress marker seen"
+    say(f"timing since QEMU start: {seen}; total VM wall time {times['total']:.1f} s")
+
+    if outcome != "exited" or not rc_text.isdigit():
+        reason = outcome if outcome != "exited" else "stopped without reporting a status"
+        if args.quiet:
+            print("\n".join(console.lines))
+        else:
+            say("console tail:")
+            print("\n".join(console.lines[-40:]))
+        say(f"FAILED: the VM {reason}; console log kept at {run_dir / 'console.log'}")
+        return 1
+    rc = int(rc_text)
+    total = sum(counts.values())
+    say(
+        f"{counts['passed']} passed, {counts['failed'] + counts['errors']} failed, "
+        f"{counts['skipped']} skipped in the VM (pytest exit status {rc})"
+    )
+    if rc == 5 or (rc == 0 and total == 0):
+        say("FAILED: pytest selected no test marked vcan")
+        rc = 1
+    if args.quiet and rc != 0:
+        print("\n".join(console.lines))
+    if rc == 0 and not args.keep:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    else:
+        say(f"run folder kept: {run_dir}")
+    return rc
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # run_vm has already killed QEMU on the way out
+        print("vcan-vm: interrupted", file=sys.stderr)
+        sys.exit(130)
