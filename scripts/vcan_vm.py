@@ -373,7 +373,7 @@ def vcan_test_files(python: str) -> list[str]:
             cwd=REPO,
             capture_output=True,
             text=True,
-            timeout=120,
+            timeout=60,
             check=False,
         )
     except (OSError, subprocess.TimeoutExpired):
@@ -575,8 +575,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)  # unwinds through run_vm, which then kills QEMU
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
+    signal.signal(signal.SIGTERM, _on_sigterm)
     say = lambda msg: print(f"vcan-vm: {msg}", flush=True)  # noqa: E731
     try:
         qemu = find_qemu()
