@@ -484,6 +484,13 @@ class Codec:
                 values[sig_name] = r * sig.scale + sig.offset
         return DecodedFrame(name, frame_id, values, timestamp)
 
+    def wire_values(self, name: str, values: Mapping[str, Any]) -> dict[str, Any]:
+        """``values`` as a receiver sees them: encoded, then decoded (the wire's rounding).
+
+        Lets a bus-free simulation see exactly what a node on the bus would.
+        """
+        return self.decode(self.frame_id(name), self.encode(name, values)).values
+
     # ------------------------------------------------------------------ export
     def dbc_text(self) -> str:
         """The DBC with this bench's ids (for ``cantools decode`` of bench n > 0)."""

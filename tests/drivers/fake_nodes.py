@@ -134,11 +134,18 @@ def run_plant(job: dict[str, Any]) -> dict[str, Any]:
         )
 
     cfg = PlantConfig(**job["config"])
+    if job.get("scenario"):  # the real plant of a built-in scenario
+        from bench.config import load_scenario
+        from plant_emulator.node import plant_from_scenario
+
+        plant: Any = plant_from_scenario(load_scenario(job["scenario"], job.get("overrides", ())))
+    else:
+        plant = FakePlant(cfg.period_s)
     port = _port("plant", job["bus"], _link(job.get("link")), job.get("paths", ()), cfg.clock)
     result: dict[str, Any] = {"records": records}
     with port:
         try:
-            role = NodeLoop(plant_role(port, FakePlant(cfg.period_s), cfg, keep)).run()
+            role = NodeLoop(plant_role(port, plant, cfg, keep)).run()
         finally:
             result["faults"] = port.faults.as_dict()
     result["link"] = port.link.stats() if port.link else {}
@@ -155,11 +162,20 @@ def run_controller(job: dict[str, Any]) -> dict[str, Any]:
         seen.append((m.step, m.omega_td_rad_s, m.tau_td_nm, torque))
 
     cfg = ControllerConfig(**job["config"])
+    if job.get("scenario"):  # the scenario's real controller
+        from bench.config import load_scenario
+        from bench.simulate import build_controller
+        from controllers.node import control_law
+
+        scenario = load_scenario(job["scenario"], job.get("overrides", ()))
+        law = control_law(build_controller(scenario))
+    else:
+        law = LAWS[job["law"]]
     port = _port("controller", job["bus"], _link(job.get("link")), job.get("paths", ()), cfg.clock)
     result: dict[str, Any] = {"seen": seen}
     with port:
         try:
-            NodeLoop(ControllerRole(port, LAWS[job["law"]], cfg, keep)).run()
+            NodeLoop(ControllerRole(port, law, cfg, keep)).run()
         finally:
             result["faults"] = port.faults.as_dict()
     return result
