@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -103,13 +103,54 @@ def measurement_from(output: PlantOutput, truth: bool) -> Measurement:
 Progress = Callable[[int, int, PlantOutput], None]
 
 
+@dataclass(frozen=True, slots=True)
+class StepSample:
+    """What an observer of :func:`simulate` sees of control step k (row k of the result).
+
+    Attributes
+    ----------
+    step : int
+        k.
+    t_s : float
+        t_k, s.
+    output : PlantOutput
+        The plant's outputs at t_k (what the controller measured).
+    omega_ref_rad_s : float
+        The reference at t_k, rad/s.
+    tau_motor_nm : float
+        The torque applied over [t_k, t_k+1), N·m.
+    internals : Mapping[str, float]
+        The controller's terms of this step.
+    compute_ns : int
+        The controller's compute time for this step, ns.
+    plant : DrillStringPlant
+        The plant, still at t_k (read-only use: e.g. ``plant.profile()``).
+    """
+
+    step: int
+    t_s: float
+    output: PlantOutput
+    omega_ref_rad_s: float
+    tau_motor_nm: float
+    internals: Mapping[str, float]
+    compute_ns: int
+    plant: DrillStringPlant
+
+
+#: Called once per control step, before the plant steps (e.g. the recorder).
+Observer = Callable[[StepSample], None]
+
+
 def simulate(
     scenario: Scenario,
     duration_s: float | None = None,
     progress: Progress | None = None,
     progress_every: int = 50,
+    observer: Observer | None = None,
 ) -> RunResult:
     """Run the scenario's closed loop for ``duration_s`` (default: the scenario's).
+
+    ``observer``, when given, is called with each step's :class:`StepSample`.
 
     A ``KeyboardInterrupt`` stops the loop; the steps done so far are returned with
     ``completed=False`` (so the caller can still write them).
@@ -133,13 +174,17 @@ def simulate(
             t0 = time.perf_counter_ns()
             u = ctrl.step(meas, t)
             compute[k] = time.perf_counter_ns() - t0
-            for name, value in ctrl.internals().items():
+            terms = ctrl.internals()
+            for name, value in terms.items():
                 if name not in internals:
                     internals[name] = np.full(steps, np.nan)
                 internals[name][k] = value
+            ref = scenario.reference.value(t)
+            if observer is not None:
+                observer(StepSample(k, t, out, ref, u, terms, int(compute[k]), plant))
             cols[:, k] = (
                 t,
-                scenario.reference.value(t),
+                ref,
                 out.omega_td_rad_s,
                 out.omega_dh_rad_s,
                 out.tau_td_nm,
