@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import time
 from pathlib import Path
@@ -46,6 +47,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument("--plot", type=Path, metavar="PNG", help="draw speeds and torques")
     parser.add_argument("--quiet", action="store_true", help="no progress, no table")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="record the run to DIR/run.mcap (default with --rerun save: "
+        "logs/<UTC time>_<scenario>_<controller>/)",
+    )
+    parser.add_argument(
+        "--rerun",
+        choices=("off", "save"),
+        default="off",
+        help="save: also write DIR/run.rrd for the Rerun viewer",
+    )
 
 
 def scenario_from_args(args: argparse.Namespace):
@@ -78,15 +92,27 @@ def run(args: argparse.Namespace) -> int:
             f"u {out.tau_motor_nm / 1000:6.2f} kN·m",
         )
 
-    result = simulate(scenario, args.duration, progress if bar.enabled else None)
-    bar.close()
+    recorder = None
+    if args.out is not None or args.rerun != "off":
+        from bench.recording import Recorder, RunInfo, default_run_dir, simulation_observer
+
+        out_dir = args.out or default_run_dir(scenario.name, scenario.controller_name)
+        info = RunInfo.from_scenario(scenario, clock="lockstep", bus="none (simulate)")
+        recorder = Recorder(out_dir, info, rerun=args.rerun)
+    # the recorder's exit finalises run.mcap whatever happens (errors recorded in it)
+    with recorder if recorder is not None else contextlib.nullcontext():
+        observe = simulation_observer(recorder, scenario.control_period_s) if recorder else None
+        result = simulate(scenario, args.duration, progress if bar.enabled else None, 50, observe)
+        bar.close()
+        metrics = compute_metrics(result, scenario.reference)
+        if recorder is not None:
+            recorder.finish(metrics, status="completed" if result.completed else "interrupted")
     if args.csv:
         write_csv(args.csv, CSV_COLUMNS + EXTRA_COLUMNS, result.rows())
     if args.plot:
         from bench.plots import plot_runs
 
         plot_runs([result], args.plot, f"{scenario.name}, {scenario.controller_name}")
-    metrics = compute_metrics(result, scenario.reference)
     if args.metrics:
         write_json(args.metrics, metrics)
     if not args.quiet:
@@ -96,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
             f"{len(result)} steps, {len(result) * scenario.control_period_s:.1f} s simulated "
             f"in {wall:.1f} s ({len(result) * scenario.control_period_s / wall:.0f}x real time)"
         )
+        if recorder is not None:
+            print(f"log: {recorder.out_dir}")
     if not result.completed:
         return 130
     return 0
