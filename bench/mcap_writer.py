@@ -53,7 +53,7 @@ from mcap.records import (
 from mcap.writer import MCAP0_MAGIC
 
 from bench import __version__
-from bench.errors import BenchError, ConfigError
+from bench.errors import BenchError, ConfigError, InputError
 
 #: opcode, record length, channel id, sequence, log time, publish time (then the data)
 _MESSAGE = struct.Struct("<BQHIQQ")
@@ -190,13 +190,20 @@ class McapFileWriter:
         data : bytes
             The encoded message.
         """
+        try:
+            head = _MESSAGE.pack(
+                Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, 0, log_time, publish_time
+            )
+        except struct.error as err:
+            raise InputError(
+                f"MCAP message on channel {channel_id}: times must be integer ns in "
+                f"[0, 2**64), got log {log_time!r}, publish {publish_time!r}"
+            ) from err
         buf = self._buf
         idx = self._index[channel_id]
         idx.append(log_time)
         idx.append(len(buf))
-        buf += _MESSAGE.pack(
-            Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, 0, log_time, publish_time
-        )
+        buf += head
         buf += data
         if len(buf) >= self.chunk_bytes:
             self.flush()

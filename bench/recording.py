@@ -535,7 +535,7 @@ class Recorder:
             log = (time.monotonic_ns() if recv_ns is None else recv_ns) - self.origin_ns
             pub = log if sent_ns is None else sent_ns - self.origin_ns
             return max(log, 0), max(pub, 0)
-        return sim_ns, sim_ns if sent_ns is None else sent_ns
+        return sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
 
     def _check(self) -> None:
         if self._finished:
@@ -571,7 +571,7 @@ class Recorder:
         if self.realtime:
             log, pub = self._times(sim_ns, recv_ns, sent_ns)
         else:
-            log, pub = sim_ns, sim_ns if sent_ns is None else sent_ns
+            log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
         data = bytes(msg.data)
         body = self._raw.pack(
             (
@@ -669,7 +669,7 @@ class Recorder:
         if self.realtime:
             log, pub = self._times(sim_ns, recv_ns, sent_ns)
         else:
-            log, pub = sim_ns, sim_ns if sent_ns is None else sent_ns
+            log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
         row = (sim_ns, *truth)
         self._add(self._plant_id, log, pub, self._plant_pack(row))
         self._steps += 1
@@ -728,7 +728,7 @@ class Recorder:
         if self.realtime:
             log, pub = self._times(sim_ns, recv_ns, sent_ns)
         else:
-            log, pub = sim_ns, sim_ns if sent_ns is None else sent_ns
+            log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
         schema = self._internals
         if schema is None:
             schema = internals_schema(list(values))
