@@ -22,6 +22,10 @@ CONTROLLERS: Mapping[str, str] = {
     "open_loop": "controllers.open_loop:OpenLoop",
     "stiff_pi": "controllers.stiff_pi:StiffPI",
     "recursive": "controllers.recursive:Recursive",
+    "softtorque": "controllers.softtorque:SoftTorque",
+    "ztorque": "controllers.ztorque:ZTorque",
+    "ztorque_ff": "controllers.ztorque:ZTorqueFF",
+    "mid": "controllers.mid:MID",
 }
 
 __all__ = [

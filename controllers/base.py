@@ -13,10 +13,12 @@ import types
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import ClassVar
 
-from bench.errors import InputError, SimulationError
+from bench.errors import ConfigError, InputError, SimulationError
 from controllers.reference import ReferenceSchedule
+from controllers.transfer import friction_torque_nm, string_inertia_kgm2
 from plant_emulator.params import StringParams
 
 #: Surface measurements: available on any rig.
@@ -94,11 +96,77 @@ class ControlContext:
     seed: int = 0
 
 
+#: Values of ``disturbance_source``.
+DISTURBANCE_SOURCES = ("model", "truth")
+#: Values of ``break_mode``.
+BREAK_MODES = ("torque", "speed")
+#: Bandwidth of the speed-limited break loop, rad/s (I_TD·5 N·m·s/rad: stiff next to ζ).
+BREAK_SPEED_BANDWIDTH_RAD_S = 5.0
+
+
 @dataclass(frozen=True)
 class ControllerParams:
-    """Parameters every controller accepts."""
+    """Parameters every controller accepts: the switching-mode disturbance rejection.
+
+    Parameters
+    ----------
+    disturbance_rejection : bool
+        Break the string loose with a large constant torque, then cancel the constant
+        lumped disturbance (see :class:`Controller`).
+    break_torque_nm : float or None
+        Mode-1 torque, N·m; ``None``: 1.2 × the model's static break-away torque
+        ``∫ r_o μ_s F_N dx``, at most the torque limit.
+    release_speed_rad_s : float or None
+        Downhole speed that declares the BHA released, rad/s; ``None``: 1.2 × ω_c of
+        the friction model (1 rad/s without friction).
+    disturbance_source : str or None
+        ``"model"``: the kinetic friction torque ``∫ r_o μ_k F_N dx`` of the scenario's
+        friction model (torque-and-drag, available on a rig); ``"truth"``: the truth
+        frame's ``disturbance_nm`` minus the lumped viscous part, low-pass filtered
+        (simulation only); ``None``: the law's choice (:attr:`Controller.default_source`).
+    break_mode : str
+        ``"torque"``: mode 1 is the constant break torque (the paper); ``"speed"``: the
+        top drive winds the string up at the planned speed with the break torque as the
+        cap (less top-drive overspeed at release, hence a smaller slip surge).
+    """
 
     disturbance_rejection: bool = False
+    break_torque_nm: float | None = None
+    release_speed_rad_s: float | None = None
+    disturbance_source: str | None = None
+    break_mode: str = "torque"
+
+    def __post_init__(self) -> None:
+        check_switching_params(self)
+
+
+def check_switching_params(params: ControllerParams) -> None:
+    """Validate the base fields (also called by :class:`Controller`, in case a subclass's
+    ``__post_init__`` does not chain up)."""
+    if params.disturbance_source not in (None, *DISTURBANCE_SOURCES):
+        raise ConfigError(
+            f"disturbance_source={params.disturbance_source!r}; "
+            f"valid: {', '.join(DISTURBANCE_SOURCES)}"
+        )
+    if params.break_mode not in BREAK_MODES:
+        raise ConfigError(f"break_mode={params.break_mode!r}; valid: {', '.join(BREAK_MODES)}")
+    for name in ("break_torque_nm", "release_speed_rad_s"):
+        value = getattr(params, name)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+class Mode(IntEnum):
+    """Switching mode of the disturbance rejection (logged as ``dr_mode``)."""
+
+    #: No disturbance rejection: the law alone.
+    OFF = 0
+    #: Waiting for the reference to ask for rotation: the law alone.
+    WAIT = 1
+    #: Mode 1: a large constant torque until the BHA is released.
+    BREAK = 2
+    #: Mode 2: the law plus the cancellation of the (now constant) disturbance.
+    CANCEL = 3
 
 
 class Controller(ABC):
@@ -106,24 +174,82 @@ class Controller(ABC):
 
     Subclasses set ``name`` and ``Params`` and implement :meth:`_step`; they may
     override :attr:`requires` when it depends on the parameters (output feedback).
+
+    Switching-mode disturbance rejection (paper §III-C and §VI), done here once for every
+    law when ``disturbance_rejection`` is on:
+
+    * **wait** until the law would start to turn the string: the reference, looked ahead
+      by the law's :attr:`preview_s`, leaves zero;
+    * **mode 1, break**: command a large constant torque (``break_torque_nm``) until the
+      BHA is released, i.e. the downhole speed exceeds ``release_speed_rad_s`` (above the
+      static band ω_c every cell slides, so the friction is kinetic and constant);
+    * **mode 2, cancel**: the law again, plus :meth:`_disturbance_torque` of the estimate
+      d̂ — by default d̂ itself, added to the command (superposition: the constant
+      disturbance's steady state is a constant torque profile, held by a constant motor
+      torque).  Laws that use d̂ inside (impedance matching, the recursive law's
+      eqs 51-53) override the hook.
+
+    The law's :meth:`_step` runs at every step in every mode, so its filters and buffers
+    stay current; :meth:`_enter_cancel` tells it that mode 2 begins (integrators reset).
+    The estimate d̂: the model's kinetic friction torque (``"model"``, default: it is what
+    the paper's "the disturbance becomes constant" means, and a torque-and-drag model is
+    available on a rig) or the truth frame's d(t) (``"truth"``, simulation only).
+    Release is detected on the downhole speed, so the rejection needs ``omega_dh``
+    (:meth:`_downhole_speed_rad_s` — the truth frame, or an observer's estimate).
     """
 
     name: ClassVar[str]
     Params: ClassVar[type[ControllerParams]] = ControllerParams
     #: Measurements the law needs (a subset of :data:`TRUTH`).
     needs: ClassVar[frozenset[str]] = SURFACE
+    #: d̂ source when the parameter leaves it open.
+    default_source: ClassVar[str] = "model"
+    #: Time constant of the low-pass on the truth disturbance, s.
+    TRUTH_DISTURBANCE_FILTER_S: ClassVar[float] = 0.5
 
     def __init__(self, params: ControllerParams, context: ControlContext) -> None:
+        check_switching_params(params)
         self.params = params
         self.context = context
         self._t_last: float | None = None
         self._terms: dict[str, float] = {}
+        self._mode = Mode.WAIT if params.disturbance_rejection else Mode.OFF
+        self._d_hat_nm = 0.0
+        self._truth_d_nm: float | None = None
+        self._setup_disturbance_rejection()
 
+    # ------------------------------------------------------------------ properties
     @property
     def requires(self) -> frozenset[str]:
         """Measurements this instance needs at every step."""
-        return self.needs
+        extra: set[str] = set()
+        if self.params.disturbance_rejection:
+            extra.add("omega_dh")
+            if self.disturbance_source == "truth":
+                extra.update({"omega_dh", "disturbance"})
+        return self.needs | extra
 
+    @property
+    def disturbance_source(self) -> str:
+        """Where d̂ comes from: the parameter, else :attr:`default_source`."""
+        return self.params.disturbance_source or self.default_source
+
+    @property
+    def preview_s(self) -> float:
+        """How far ahead the law plays the planned reference, s (its feedforward's advance)."""
+        return 0.0
+
+    @property
+    def mode(self) -> Mode:
+        """Current switching mode."""
+        return self._mode
+
+    @property
+    def disturbance_estimate_nm(self) -> float:
+        """d̂, N·m: what mode 2 cancels (0 outside mode 2)."""
+        return self._d_hat_nm if self._mode is Mode.CANCEL else 0.0
+
+    # ------------------------------------------------------------------ the template
     def step(self, meas: Measurement, t_s: float) -> float:
         """Compute the motor torque command for time ``t_s``.
 
@@ -147,19 +273,40 @@ class Controller(ABC):
             )
         meas.require(self.requires)
         self._terms = {}
+        if self._mode is not Mode.OFF:
+            self._switch(meas, t_s)
         raw = float(self._step(meas, t_s))
+        if self._mode is Mode.CANCEL:
+            raw += float(self._disturbance_torque(self._d_hat_nm, meas, t_s))
+        elif self._mode is Mode.BREAK:
+            raw = self._break_command_nm(meas, t_s)
         if not math.isfinite(raw):
             raise SimulationError(f"{self.name}: control law returned {raw!r} at t={t_s:.6f}s")
         limit = self.context.torque_limit_nm
         command = min(max(raw, -limit), limit)
         self._terms["command_raw_nm"] = raw
         self._terms["saturated"] = float(command != raw)
+        if self._mode is not Mode.OFF:
+            self._terms["dr_mode"] = float(self._mode)
+            self._terms["disturbance_estimate_nm"] = self.disturbance_estimate_nm
         self._t_last = t_s
         return command
 
     @abstractmethod
     def _step(self, meas: Measurement, t_s: float) -> float:
         """The control law: torque command (before saturation), N·m."""
+
+    # ------------------------------------------------------------------ hooks
+    def _disturbance_torque(self, d_hat_nm: float, meas: Measurement, t_s: float) -> float:
+        """Mode-2 compensation added to the law's command, N·m (default: d̂ itself)."""
+        return d_hat_nm
+
+    def _enter_cancel(self, t_s: float) -> None:  # noqa: B027 - an optional hook
+        """Mode 2 begins at ``t_s`` (reset integrators that ran during mode 1)."""
+
+    def _downhole_speed_rad_s(self, meas: Measurement) -> float:
+        """Downhole speed used to detect release, rad/s (the truth frame by default)."""
+        return meas.omega_dh_rad_s
 
     def _record(self, **terms: float) -> None:
         """Store internal terms of this step for logging (called from :meth:`_step`)."""
@@ -168,3 +315,55 @@ class Controller(ABC):
     def internals(self) -> Mapping[str, float]:
         """Internal terms of the last step (reference, feedback, feedforward, mode…)."""
         return types.MappingProxyType(self._terms)
+
+    # ------------------------------------------------------------------ switching
+    def _setup_disturbance_rejection(self) -> None:
+        p, string = self.params, self.context.string
+        static = friction_torque_nm(string, static=True)
+        if p.break_torque_nm is not None:
+            self._break_torque_nm = min(p.break_torque_nm, self.context.torque_limit_nm)
+        else:
+            self._break_torque_nm = min(1.2 * static, self.context.torque_limit_nm)
+        if p.release_speed_rad_s is not None:
+            self._release_rad_s = p.release_speed_rad_s
+        elif string.friction is not None:
+            self._release_rad_s = 1.2 * max(string.friction.omega_c_rad_s, 1e-3)
+        else:
+            self._release_rad_s = 1.0
+        self._kinetic_nm = friction_torque_nm(string, static=False)
+        self._viscous_nm_per_rad_s = string.damping_per_s * string_inertia_kgm2(string)
+        self._truth_alpha = 1.0 - math.exp(-self.context.period_s / self.TRUTH_DISTURBANCE_FILTER_S)
+
+    def _switch(self, meas: Measurement, t_s: float) -> None:
+        ahead = self.context.reference.value(t_s + self.preview_s)
+        if self._mode is Mode.WAIT and abs(ahead) > self._release_rad_s:
+            # nothing to break on a frictionless string: straight to mode 2
+            self._mode = Mode.BREAK if self._break_torque_nm > 0 else Mode.CANCEL
+            if self._mode is Mode.CANCEL:
+                self._begin_cancel(meas, t_s)
+        if self._mode is Mode.BREAK and abs(self._downhole_speed_rad_s(meas)) > self._release_rad_s:
+            self._mode = Mode.CANCEL
+            self._begin_cancel(meas, t_s)
+        if self._mode is Mode.CANCEL and self.disturbance_source == "truth":
+            friction = meas.disturbance_nm - self._viscous_nm_per_rad_s * meas.omega_dh_rad_s
+            self._truth_d_nm = (
+                friction
+                if self._truth_d_nm is None
+                else self._truth_d_nm + self._truth_alpha * (friction - self._truth_d_nm)
+            )
+            self._d_hat_nm = self._truth_d_nm
+
+    def _break_command_nm(self, meas: Measurement, t_s: float) -> float:
+        if self.params.break_mode == "torque":
+            return self._break_torque_nm
+        # "speed": wind the string up at the planned speed (pipe-torque compensation and
+        # a stiff P loop), the break torque as the cap, so the top drive does not race
+        # ahead while the BHA is still stuck
+        target = max(self.context.reference.value(t_s + self.preview_s), self._release_rad_s)
+        inertia = self.context.string.top_drive_inertia_kgm2
+        u = meas.tau_td_nm + inertia * BREAK_SPEED_BANDWIDTH_RAD_S * (target - meas.omega_td_rad_s)
+        return min(u, self._break_torque_nm)
+
+    def _begin_cancel(self, meas: Measurement, t_s: float) -> None:
+        self._d_hat_nm = self._kinetic_nm
+        self._enter_cancel(t_s)

@@ -30,18 +30,24 @@ class StiffPI(Controller):
 
     def __init__(self, params: StiffPIParams, context: ControlContext) -> None:
         super().__init__(params, context)
+        self._kp_nms = params.kp_nms
+        self._ki_nm = params.ki_nm
         self._integral = 0.0  # ∫e dt, rad
 
+    def _enter_cancel(self, t_s: float) -> None:
+        # the integral ran against the break torque of mode 1; d̂ now holds the load
+        self._integral = 0.0
+
     def _step(self, meas: Measurement, t_s: float) -> float:
-        p = self.params
+        kp, ki = self._kp_nms, self._ki_nm
         ref = self.context.reference.value(t_s)
         error = ref - meas.omega_td_rad_s
         dt = self.context.period_s
         limit = self.context.torque_limit_nm
         candidate = self._integral + error * dt
-        u = p.kp_nms * error + p.ki_nm * candidate
+        u = kp * error + ki * candidate
         if abs(u) > limit and (u > 0) == (error > 0):
-            u = p.kp_nms * error + p.ki_nm * self._integral  # freeze: anti-windup
+            u = kp * error + ki * self._integral  # freeze: anti-windup
         else:
             self._integral = candidate
         self._record(

@@ -1,0 +1,182 @@
+"""MID: the neutral time-delay law with a multiple dominant root (paper §IV), plus feedforward.
+
+Law (43) on the downhole speed error ``e = ω_DH − ω_ref``, added to the flatness
+feedforward ``u_ff = A(s)·ω_ref`` (the same N-section plan as ``ztorque_ff``):
+
+    u(t) = u_ff(t) − [α0·e + α1·ė + α2·ë](t − t_tot) .
+
+Gains: :func:`controllers.mid_design.design_mid` (a root of multiplicity four at s0,
+from the four conditions on the closed-loop quasi-polynomial; see that module for the
+derivation, the one-section closed form and the dominance check), unless given.
+
+Realisation.  The law needs ω_DH one transport time back, so the derivatives can be
+taken with a **centred** (zero-phase) local cubic least-squares fit (Savitzky-Golay)
+over ``±derivative_window_s`` around ``t + T/2 − t_tot``: the samples after that instant
+are already in the buffer, so the filtering costs no phase; ``+T/2`` accounts for the
+torque being held over the period.  The fit is exact for cubics, so the dominant
+dynamics (|s0|·W ≪ 1) are untouched while the derivatives of the sampled signal stay
+bounded.  ω_DH comes from a :class:`~controllers.downhole.DownholeSpeedSource`: the truth
+frame (state feedback, ``needs`` TRUTH) or, with ``output_feedback``, the observer of
+``controllers/observer.py``; an observer's own delay is taken off the buffer look-back.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.errors import ConfigError
+from controllers.base import SURFACE, ControlContext, Controller, ControllerParams, Measurement
+from controllers.downhole import downhole_source
+from controllers.mid_design import MIDGains, design_mid
+from controllers.transfer import ShiftedSum, StringTransfer
+
+
+@dataclass(frozen=True)
+class MIDParams(ControllerParams):
+    """Tuning of the MID law.
+
+    Parameters
+    ----------
+    output_feedback : bool
+        Take ω_DH from the observer (surface measurements only) instead of the truth frame.
+    derivative_window_s : float
+        Half-width of the centred cubic fit that gives ω_DH's derivatives, s.
+    alpha0_nms, alpha1_kgm2, alpha2_kgm2s : float or None
+        Gains of law (43), N·m·s/rad, N·m·s²/rad, N·m·s³/rad; ``None``: the MID design.
+    feedforward : bool
+        Add the flatness feedforward of the planned reference.
+    lumped_damping : bool
+        Lump the string's viscous damping at the BHA in the feedforward.
+    """
+
+    output_feedback: bool = False
+    derivative_window_s: float = 0.05
+    alpha0_nms: float | None = None
+    alpha1_kgm2: float | None = None
+    alpha2_kgm2s: float | None = None
+    feedforward: bool = True
+    lumped_damping: bool = True
+    feedback_lowpass_hz: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.feedback_lowpass_hz >= 0:
+            raise ConfigError(f"feedback_lowpass_hz must be >= 0, got {self.feedback_lowpass_hz!r}")
+        if not self.derivative_window_s > 0:
+            raise ConfigError(f"derivative_window_s must be > 0, got {self.derivative_window_s!r}")
+
+
+def centred_fit_weights(offsets_s: np.ndarray, degree: int = 3) -> np.ndarray:
+    """Rows: weights giving value, 1st and 2nd derivative at offset 0 of a least-squares
+    polynomial fit through samples at ``offsets_s`` (s)."""
+    vander = np.vander(offsets_s, degree + 1, increasing=True)
+    pinv = np.linalg.pinv(vander)
+    return np.array([pinv[0], pinv[1], 2.0 * pinv[2]])
+
+
+class MID(Controller):
+    """Delayed downhole-state feedback with the MID gains, plus the flatness feedforward."""
+
+    name = "mid"
+    Params = MIDParams
+    needs = SURFACE | frozenset({"omega_dh"})
+
+    def __init__(self, params: MIDParams, context: ControlContext) -> None:
+        super().__init__(params, context)
+        string = context.string
+        designed = design_mid(string)
+        self.gains = MIDGains(
+            designed.alpha0_nms if params.alpha0_nms is None else params.alpha0_nms,
+            designed.alpha1_kgm2 if params.alpha1_kgm2 is None else params.alpha1_kgm2,
+            designed.alpha2_kgm2s if params.alpha2_kgm2s is None else params.alpha2_kgm2s,
+            designed.s0_per_s,
+            designed.delay_s,
+        )
+        self._source = downhole_source(params.output_feedback, context)
+        period = context.period_s
+        # look-back from the newest sample to the instant the law evaluates
+        lookback = self.gains.delay_s - 0.5 * period - self._source.delay_s
+        window = params.derivative_window_s
+        newest = max(0, math.ceil((lookback - window) / period - 1e-9))
+        oldest = max(newest, math.floor((lookback + window) / period + 1e-9))
+        if oldest - newest < 3:
+            raise ConfigError(
+                f"derivative_window_s={window} holds fewer than 4 samples of {period} s"
+            )
+        lags = np.arange(newest, oldest + 1)
+        offsets = lookback - lags * period  # sample time minus evaluation time, s
+        weights = centred_fit_weights(offsets)
+        self._lags = lags
+        self._combined = (
+            self.gains.alpha0_nms * weights[0]
+            + self.gains.alpha1_kgm2 * weights[1]
+            + self.gains.alpha2_kgm2s * weights[2]
+        )
+        self._weights = weights
+        self._buffer = np.zeros(int(oldest) + 1)  # error samples, newest at _head
+        self._head = -1
+        self._k_last: int | None = None
+        self._last_omega_dh = 0.0
+        transfer = StringTransfer.of(string, lumped_damping=params.lumped_damping)
+        self._plan = ShiftedSum((transfer.torque, transfer.torque.times_s()))
+        f_lp = params.feedback_lowpass_hz
+        self._lp_gain = 1.0 - math.exp(-2 * math.pi * f_lp * period) if f_lp > 0 else 1.0
+        self._feedback_lp_nm = 0.0
+
+    @property
+    def requires(self) -> frozenset[str]:
+        """Surface measurements plus what the downhole-speed source needs."""
+        base = super().requires
+        if self.params.output_feedback:
+            base = base - {"omega_dh"}
+        return SURFACE | base | self._source.requires
+
+    @property
+    def preview_s(self) -> float:
+        """The feedforward looks this far into the reference's future, s."""
+        return self._plan.max_advance_s if self.params.feedforward else 0.0
+
+    @property
+    def default_source(self) -> str:  # type: ignore[override]
+        """The truth frame's d in state feedback (the law has no integral action, so d̂
+        must be exact: the model's T&D torque is 1.6 % off the emulated plant's, which
+        leaves a 6 rpm offset in B); the model's estimate in output feedback."""
+        return "model" if self.params.output_feedback else "truth"
+
+    def _downhole_speed_rad_s(self, meas: Measurement) -> float:
+        return self._last_omega_dh if self.params.output_feedback else meas.omega_dh_rad_s
+
+    def _push(self, error: float, t_s: float) -> None:
+        k = round(t_s / self.context.period_s)
+        steps = 1 if self._k_last is None else max(1, k - self._k_last)
+        n = len(self._buffer)
+        for _ in range(min(steps, n)):  # a skipped step holds the last sample
+            self._head = (self._head + 1) % n
+            self._buffer[self._head] = error
+        self._k_last = k
+
+    def _step(self, meas: Measurement, t_s: float) -> float:
+        period = self.context.period_s
+        ref = self.context.reference
+        omega_dh = self._source.update(meas, t_s)
+        self._last_omega_dh = omega_dh
+        self._push(omega_dh - ref.value(t_s - self._source.delay_s), t_s)
+        idx = (self._head - self._lags) % len(self._buffer)
+        samples = self._buffer[idx]
+        raw_feedback = -float(self._combined @ samples)
+        self._feedback_lp_nm += self._lp_gain * (raw_feedback - self._feedback_lp_nm)
+        feedback = self._feedback_lp_nm
+        if self.params.feedforward:
+            torque, rate = self._plan(ref, t_s)
+            feedforward = torque + 0.5 * period * rate
+        else:
+            feedforward = 0.0
+        self._record(
+            feedforward_nm=feedforward,
+            feedback_nm=feedback,
+            error_delayed_rad_s=float(self._weights[0] @ samples),
+        )
+        return feedforward + feedback

@@ -1,0 +1,256 @@
+"""ZTorque (impedance matching on the measured pipe torque) and ZTorque + flatness feedforward.
+
+ZTorque (paper §III, Fig. 3; DESIGN.md §4)
+------------------------------------------
+The top drive is made to behave, seen from the string, like a continuation of the pipe:
+its speed obeys ``ω_TD = ω_sp − k·HP(τ_TD − τ_exp)/ζ`` with ``ζ = J·sqrt(G·rho)`` of the top
+section, ``k`` the impedance gain, ``τ_exp`` the pipe torque the plan expects.  Writing
+``τ/ζ = ω − β`` (β the upgoing invariant, DESIGN.md §3) the same condition reads
+
+    ω* = ω_sp + k/(1+k)·(β_e − ω_sp),    β_e = ω_TD − HP(τ_TD − τ_exp)/ζ,
+
+and the wave the top drive sends down is ``α(t,0) = 2ω − β = 2ω_sp/(1+k) − (1−k)/(1+k)·β``:
+the upgoing wave is reflected with ``R = −(1−k)/(1+k)`` (``k = 1`` absorbs it and
+``α(t,0)`` follows the set-point; ``k = 0`` is a stiff drive, ``R = −1``).  The invariant
+form has no algebraic loop (β arrives from below, whatever the drive does now), which is
+what lets the speed loop use ``dω*/dt``.
+
+The "stiff speed loop" that realises ω*: measured pipe-torque compensation (ZTorque has
+the torque measurement anyway), inertia feedforward ``I_TD·dω*/dt`` and a PI,
+
+    u = τ_TD + I_TD·dω*/dt + I_TD·ω_bw·(ω* − ω_TD) + k_i·∫(ω* − ω_TD) dt .
+
+Why not the VFD's own PI (k_p = 10000): fed ``ω_sp − k·τ/ζ`` it presents the impedance
+``(I_TD s + C(s))/(1 + k·C(s)/ζ)``, which keeps a residual inertia ``I_TD·ζ/(k·k_p)``
+(~145 kg·m² here) that reflects 20-40 % of a torsional pulse at k = 1 (measured, see
+tests/controllers/test_ztorque_reflection.py); with the torque compensation the loop
+follows ω* exactly in continuous time, so the realised impedance is ``ζ/k`` up to the
+sampling.  ``ω_bw`` only sets how fast errors of the realisation decay (default 50 rad/s,
+ω_bw·T = 0.5 for the 10 ms period); ``k_i = I_TD·ω_bw²/10`` removes torque-measurement bias.
+
+The slow first-order high-pass ``HP`` (cut-off a tenth of the first torsional frequency,
+computed from the scenario) keeps a steady torque error — friction the plan does not
+know — from lowering the speed for good: at DC the drive is stiff, at the torsional
+frequencies it is matched (Kyllingstad 2017, ZTorque; the industrial form is
+``ω_sp − k·HP(τ_pipe)/ζ``).
+
+ZTorque + feedforward (paper §III-B, eqs 33-39)
+-----------------------------------------------
+The set-point and a feedforward torque come from the planned downhole reference ω_ref
+through the string's transfer (flatness, y = ω_DH): ``ω_sp = D(s)·ω_ref``, pipe torque
+``τ_ff``, motor torque ``u_ff = A(s)·ω_ref = I_TD·dω_sp/dt + τ_ff``, for N sections
+(:class:`~controllers.transfer.StringTransfer`); the products of ``e^{±t_i s}`` become
+sums of shifted reference values and derivatives, with future values up to the total
+transport time ahead (:class:`~controllers.transfer.ShiftedSum`).  For one lossless
+section this is the closed form of DESIGN.md §4.  The string's viscous damping is lumped
+at the BHA (``k_t·I_string·ω_DH``, as eq. 10 lumps it) unless ``lumped_damping`` is off.
+The ZTorque loop then acts on the deviations from this plan (``τ_exp = τ_ff + d̂``).
+The torque is held over a control period, so the feedforward is the value at the middle
+of the period (``u_ff + (T/2)·du_ff/dt``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from bench.errors import ConfigError
+from controllers.base import ControlContext, Controller, ControllerParams, Measurement
+from controllers.transfer import ShiftedSum, StringTransfer, first_torsional_frequency_rad_s
+
+
+@dataclass(frozen=True)
+class ZTorqueParams(ControllerParams):
+    """Tuning of ZTorque (see the module docstring for the formulas).
+
+    Parameters
+    ----------
+    impedance_gain : float
+        k: 1 matches the pipe impedance (absorbs), 0 is a stiff drive.
+    speed_bandwidth_rad_s : float
+        ω_bw of the speed loop, rad/s (its P-gain is ``I_TD·ω_bw``).
+    speed_ki_nm : float or None
+        Integral gain of the speed loop, N·m/rad; ``None``: ``I_TD·ω_bw²/10``.
+    torque_compensation : bool
+        Feed the measured pipe torque forward in the speed loop (else the planned one).
+    highpass_hz : float or None
+        Cut-off of the high-pass on the torque deviation, Hz; ``None``: a tenth of the
+        first torsional frequency; 0: no high-pass.
+    """
+
+    impedance_gain: float = 1.0
+    speed_bandwidth_rad_s: float = 50.0
+    speed_ki_nm: float | None = None
+    torque_compensation: bool = True
+    highpass_hz: float | None = None
+    absorption_hz: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("impedance_gain", "speed_bandwidth_rad_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not self.absorption_hz >= 0:
+            raise ConfigError(f"absorption_hz must be >= 0, got {self.absorption_hz!r}")
+        for name in ("speed_ki_nm", "highpass_hz"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise ConfigError(f"{name} must be >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ZTorqueFFParams(ZTorqueParams):
+    """ZTorque's tuning plus the feedforward's model choice.
+
+    Parameters
+    ----------
+    lumped_damping : bool
+        Include the string's viscous damping, lumped at the BHA, in the plan.
+    """
+
+    lumped_damping: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    """The planned top-drive trajectory at one step (SI units).
+
+    ``omega_rad_s``, ``domega_rad_s2``: set-point and its rate; ``tau_nm``: expected pipe
+    torque; ``torque_mid_nm``: feedforward motor torque for the coming hold period.
+    """
+
+    omega_rad_s: float
+    domega_rad_s2: float
+    tau_nm: float
+    torque_mid_nm: float
+
+
+class ZTorque(Controller):
+    """Impedance matching with measured pipe torque; set-point = the downhole reference."""
+
+    name = "ztorque"
+    Params = ZTorqueParams
+    needs = frozenset({"omega_td", "tau_td"})
+
+    def __init__(self, params: ZTorqueParams, context: ControlContext) -> None:
+        super().__init__(params, context)
+        string = context.string
+        self._zeta = string.sections[0].impedance_nms
+        self._inertia = string.top_drive_inertia_kgm2
+        self.first_mode_rad_s = first_torsional_frequency_rad_s(string)
+        hp_hz = (
+            self.first_mode_rad_s / (2 * math.pi) / 10
+            if params.highpass_hz is None
+            else params.highpass_hz
+        )
+        self.highpass_hz = hp_hz
+        # first-order high-pass as x − LP(x); LP discretised exactly for a held input
+        self._lp_gain = (
+            1.0 - math.exp(-2 * math.pi * hp_hz * context.period_s) if hp_hz > 0 else 0.0
+        )
+        self._kp_nms = self._inertia * params.speed_bandwidth_rad_s
+        self._ki_nm = (
+            self._inertia * params.speed_bandwidth_rad_s**2 / 10
+            if params.speed_ki_nm is None
+            else params.speed_ki_nm
+        )
+        self._k = params.impedance_gain
+        if params.absorption_hz > 0:
+            self._band_s = 1.0 / (2 * math.pi * params.absorption_hz)
+            self._band_gain = 1.0 - math.exp(-context.period_s / self._band_s)
+        else:
+            self._band_s = 0.0
+            self._band_gain = 1.0
+        self._dbeta_band = 0.0  # band-limited β deviation, rad/s
+        # explicit state
+        self._lp_nm = 0.0  # low-passed torque deviation, N·m
+        self._dbeta_prev: float | None = None  # previous deviation β_e − ω_sp, rad/s
+        self._integral_rad = 0.0  # ∫(ω* − ω_TD) dt, rad
+
+    def _plan(self, t_s: float) -> Plan:
+        """Plain ZTorque: the reference itself as set-point, TD inertia feedforward only."""
+        ref = self.context.reference
+        half = 0.5 * self.context.period_s
+        return Plan(
+            omega_rad_s=ref.value(t_s),
+            domega_rad_s2=ref.derivative(t_s, 1),
+            tau_nm=0.0,
+            torque_mid_nm=self._inertia * ref.derivative(t_s + half, 1),
+        )
+
+    def _disturbance_torque(self, d_hat_nm: float, meas: Measurement, t_s: float) -> float:
+        # d̂ is already in the expected torque (impedance term and torque feedforward)
+        return 0.0
+
+    def _enter_cancel(self, t_s: float) -> None:
+        self._integral_rad = 0.0
+        self._lp_nm = 0.0
+
+    def _step(self, meas: Measurement, t_s: float) -> float:
+        p = self.params
+        dt = self.context.period_s
+        plan = self._plan(t_s)
+        tau_exp = plan.tau_nm + self.disturbance_estimate_nm
+        deviation = meas.tau_td_nm - tau_exp
+        self._lp_nm += self._lp_gain * (deviation - self._lp_nm)
+        hp = deviation - self._lp_nm
+        dbeta = meas.omega_td_rad_s - hp / self._zeta - plan.omega_rad_s
+        ratio = self._k / (1.0 + self._k)
+        if self._band_s > 0:
+            band = self._dbeta_band
+            dbeta_rate = (dbeta - band) / self._band_s
+            self._dbeta_band = band + self._band_gain * (dbeta - band)
+        else:
+            band = dbeta
+            dbeta_rate = 0.0 if self._dbeta_prev is None else (dbeta - self._dbeta_prev) / dt
+        self._dbeta_prev = dbeta
+        target = plan.omega_rad_s + ratio * band
+        error = target - meas.omega_td_rad_s
+        load = meas.tau_td_nm - tau_exp if p.torque_compensation else 0.0
+        base = plan.torque_mid_nm + self.disturbance_estimate_nm + load
+        inertia_ff = self._inertia * ratio * dbeta_rate
+        candidate = self._integral_rad + error * dt
+        u = base + inertia_ff + self._kp_nms * error + self._ki_nm * candidate
+        limit = self.context.torque_limit_nm
+        if abs(u) > limit and (u > 0) == (error > 0):
+            u = base + inertia_ff + self._kp_nms * error + self._ki_nm * self._integral_rad
+        else:
+            self._integral_rad = candidate
+        self._record(
+            setpoint_rad_s=plan.omega_rad_s,
+            target_rad_s=target,
+            tau_expected_nm=tau_exp,
+            torque_highpass_nm=hp,
+            feedforward_nm=plan.torque_mid_nm,
+            feedback_nm=u - plan.torque_mid_nm,
+        )
+        return u
+
+
+class ZTorqueFF(ZTorque):
+    """ZTorque plus the N-section flatness feedforward (set-point and torque)."""
+
+    name = "ztorque_ff"
+    Params = ZTorqueFFParams
+
+    def __init__(self, params: ZTorqueFFParams, context: ControlContext) -> None:
+        super().__init__(params, context)
+        transfer = StringTransfer.of(context.string, lumped_damping=params.lumped_damping)
+        self._plan_sum = ShiftedSum(
+            (
+                transfer.omega_td,
+                transfer.omega_td.times_s(),
+                transfer.tau_td,
+                transfer.torque,
+                transfer.torque.times_s(),
+            )
+        )
+
+    @property
+    def preview_s(self) -> float:
+        """The plan looks this far into the reference's future, s."""
+        return self._plan_sum.max_advance_s
+
+    def _plan(self, t_s: float) -> Plan:
+        omega, domega, tau, torque, dtorque = self._plan_sum(self.context.reference, t_s)
+        return Plan(omega, domega, tau, torque + 0.5 * self.context.period_s * dtorque)
