@@ -231,7 +231,11 @@ class RerunSink:
             self.rec.save(str(rrd_path), default_blueprint=blueprint)
         else:
             grpc_port = grpc_port or free_loopback_port()
-            self.server = self._start_viewer(mode, grpc_port, web_port, log_dir)
+            try:
+                self.server = self._start_viewer(mode, grpc_port, web_port, log_dir)
+            except BaseException:
+                self.rec.disconnect()
+                raise
             url = f"rerun+http://{_LOOPBACK}:{grpc_port}/proxy"
             self.rec.connect_grpc(url, default_blueprint=blueprint)
         self.rec.send_recording_name(recording_name)
@@ -284,6 +288,14 @@ class RerunSink:
     def _start_viewer(
         self, mode: str, grpc_port: int, web_port: int | None, log_dir: Path | None
     ) -> subprocess.Popen:
+        if mode == "spawn" and not any(
+            os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")
+        ):
+            # the native viewer would listen for a moment, then exit: say so up front
+            raise RerunError(
+                "--rerun spawn needs a display (DISPLAY or WAYLAND_DISPLAY); "
+                "use --rerun save or --rerun serve"
+            )
         exe = rerun_executable()
         cmd = [str(exe), "--bind", _LOOPBACK, "--port", str(grpc_port)]
         if mode == "serve":

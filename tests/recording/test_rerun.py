@@ -14,7 +14,7 @@ import pytest
 from bench.config import load_scenario
 from bench.errors import ConfigError
 from bench.recording import Recorder, RunInfo, simulation_observer
-from bench.rerun_sink import RerunSink
+from bench.rerun_sink import RerunError, RerunSink
 from bench.simulate import simulate
 
 RPM = 60 / (2 * math.pi)
@@ -113,6 +113,13 @@ def test_listening_socket_parser_sees_a_wildcard_bind():
         s.listen()
         port = s.getsockname()[1]
         assert ("0.0.0.0", port) in _listening_sockets(os.getpid())
+
+
+def test_spawn_without_a_display_is_a_clear_error(tmp_path, monkeypatch):
+    for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(var, raising=False)
+    with pytest.raises(RerunError, match="needs a display"):
+        RerunSink("spawn", log_dir=tmp_path)
 
 
 def test_save_needs_a_path_and_modes_are_checked(tmp_path):
