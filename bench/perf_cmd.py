@@ -19,6 +19,7 @@ BENCHMARKS: dict[str, str] = {
     "plant": "bench.perf_plant:run",
     "can-lockstep": "bench.perf_can:lockstep_rows",
     "can-load": "bench.perf_can:bus_load_rows",
+    "recording": "bench.perf_recording:run",
 }
 
 
