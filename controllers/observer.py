@@ -56,6 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.errors import ConfigError
+from controllers.base import ControlContext, Measurement
 from plant_emulator.params import StringParams
 
 
@@ -288,11 +289,16 @@ class LinearPredictor:
     """
 
     def __init__(
-        self, model: CharacteristicModel, outputs: Sequence[PredictorOutput], lead_steps: int
+        self,
+        model: CharacteristicModel,
+        outputs: Sequence[PredictorOutput],
+        lead_steps: int,
+        speed_steps: int = 0,
     ) -> None:
         self.model = model
         self.outputs = tuple(outputs)
         self.lead_steps = int(lead_steps)
+        self.speed_steps = int(speed_steps)
         n = model.sections
         tau = model.delay_steps
         # samples kept before e: what the delayed reads need, and any output in the past
@@ -310,8 +316,8 @@ class LinearPredictor:
             math.ceil(o.offset_steps) + 1 for o in self.outputs
         )  # steps simulated after e
         self.horizon_steps = max(horizon, 1)
-        # basis layout: [ω_e | down[0..N-1] windows | up[0..N-1] windows | d]
-        sizes = [1, *self.down_len, *self.hist_len, 1]
+        # basis layout: [ω_e | down[0..N-1] windows | up[0..N-1] windows | ω_TD | d]
+        sizes = [1, *self.down_len, *self.hist_len, self.speed_steps, 1]
         self._offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         nb = int(self._offsets[-1])
         self.basis_size = nb
@@ -338,11 +344,17 @@ class LinearPredictor:
 
         h = model.period_s
         c = 0.5 * model.bha_rate_per_s * h
-        top_last = down[0][self.lead_steps]
-        for j in range(1, self.horizon_steps + 2):
-            if j > self.lead_steps:
-                down[0][j] = top_last
+        base_w = self._offsets[1 + 2 * n]
+        last_input = self.lead_steps + self.speed_steps
         for j in range(1, self.horizon_steps + 1):
+            if j > self.lead_steps:
+                if j <= last_input:
+                    # α¹(0) = 2ω_TD − β¹(0): the measured speed, the model's upgoing wave
+                    down[0][j] = 2.0 * eye[base_w + j - self.lead_steps - 1] - read(
+                        up[0], j - tau[0]
+                    )
+                else:
+                    down[0][j] = down[0][last_input]  # beyond the measurements: held
             for i, (a1, a2, a3, a4) in enumerate(model.junctions):
                 a_out = read(down[i], j - tau[i])
                 b_in = read(up[i + 1], j - tau[i + 1])
@@ -384,9 +396,22 @@ class LinearPredictor:
             parts.append(h.window(e, self.hist_len[i]))
         return np.concatenate(parts)
 
-    def predict(self, hist: BoundaryHistories, e: int, d_nm: float) -> np.ndarray:
-        """The outputs for the state at step e and the constant disturbance ``d_nm``."""
-        return self._w_state @ self.state_vector(hist, e) + self.d_weights * d_nm
+    def predict(
+        self,
+        hist: BoundaryHistories,
+        e: int,
+        d_nm: float,
+        speed: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The outputs for the state at step e and the constant disturbance ``d_nm``.
+
+        ``speed``: the measured top-drive speeds after the recorded top input (the
+        ``speed_steps`` samples, oldest first), rad/s.
+        """
+        z = self.state_vector(hist, e)
+        if self.speed_steps:
+            z = np.concatenate([z, speed])
+        return self._w_state @ z + self.d_weights * d_nm
 
 
 class LowPass2:
@@ -468,8 +493,14 @@ class BoundaryObserver:
         self.hist = BoundaryHistories(model, capacity)
         #: β^i(t, x_i): upgoing invariant at the top of each section.
         self.up_top = [History(capacity) for _ in range(n)]
-        self._lp_omega = LowPass2(cutoff_hz, model.period_s)
-        self._lp_tau = LowPass2(cutoff_hz, model.period_s)
+        # the cut-off is nudged so that the filter's DC delay √2/(2π f_c) is a whole
+        # number of periods: the predictors then shift the histories exactly
+        h = model.period_s
+        steps = max(1, round(math.sqrt(2.0) / (2.0 * math.pi * cutoff_hz * h)))
+        #: Cut-off actually used, Hz.
+        self.cutoff_hz = math.sqrt(2.0) / (2.0 * math.pi * steps * h)
+        self._lp_omega = LowPass2(self.cutoff_hz, h)
+        self._lp_tau = LowPass2(self.cutoff_hz, h)
         self._omega = [0.0, 0.0]  # ω_TD at k−2, k−1
         self._u_prev = 0.0  # motor torque over [t_{k−2}, t_{k−1}]
         self._k = -1
@@ -615,3 +646,81 @@ def binomial_weights(cutoff_hz: float, period_s: float) -> np.ndarray:
     half = 1 if c <= 0 else max(1, math.ceil(math.log(1 / math.sqrt(2)) / (2 * math.log(c))))
     w = np.array([math.comb(2 * half, k) for k in range(2 * half + 1)], dtype=float)
     return w / w.sum()
+
+
+class DownholeObserver:
+    """ω_DH from the surface measurements only: the observer plus a short prediction.
+
+    Implements :class:`controllers.downhole.DownholeSpeedSource` for the laws that feed
+    back the downhole speed (``mid``): :meth:`update` returns ``ω_DH(t − delay_s)``.  The
+    boundary observer's own estimate lags by :attr:`BoundaryObserver.latency_s` (a
+    transport time, two samples and the filter's delay); the model then predicts it
+    forward to the requested delay (the same linear functionals as the recursive law's).
+
+    Parameters
+    ----------
+    context : ControlContext
+        The string, the period and the seed.
+    cutoff_hz : float
+        Observer low-pass cut-off, Hz.
+    noise_rad_s : float
+        Standard deviation of Gaussian noise added to the measured ω_TD, rad/s (seeded
+        from ``context.seed``).
+    delay_s : float or None
+        Age of the returned value, s; ``None``: ``t_tot − 0.1 s`` (a law that looks one
+        transport time back then has 0.1 s of samples after that instant for centred
+        derivatives), at least 0.
+    """
+
+    requires = frozenset({"omega_td", "tau_motor"})
+
+    def __init__(
+        self,
+        context: ControlContext,
+        cutoff_hz: float = 5.0,
+        noise_rad_s: float = 0.0,
+        delay_s: float | None = None,
+    ) -> None:
+        h = context.period_s
+        model = CharacteristicModel.of(context.string, h)
+        if not (math.isfinite(noise_rad_s) and noise_rad_s >= 0):
+            raise ConfigError(f"noise_rad_s must be >= 0, got {noise_rad_s!r}")
+        capacity = 4 * math.ceil(model.total_delay_steps) + 16
+        self.observer = BoundaryObserver(model, cutoff_hz, capacity)
+        if delay_s is None:
+            delay_s = max(0.0, model.total_transport_s - 0.1)
+        if not (math.isfinite(delay_s) and delay_s >= 0):
+            raise ConfigError(f"delay_s must be >= 0, got {delay_s!r}")
+        steps = round(delay_s / h)
+        #: Age of the returned value, s (rounded to whole periods).
+        self.delay_s = steps * h
+        d_f = round(self.observer.filter_delay_s / h)
+        ahead = self.observer.state_lag_steps + d_f  # k − e in model steps
+        self._predictor = LinearPredictor(
+            model,
+            [PredictorOutput("omega_dh", 0, float(ahead - steps))],
+            lead_steps=self.observer.state_lag_steps - 1,
+            speed_steps=d_f + 1,
+        )
+        self._speeds = History(capacity)
+        self._noise = noise_rad_s
+        self._rng = np.random.default_rng(context.seed)
+        self._k = -1
+        self._viscous = model.viscous_nms
+
+    def update(self, meas: Measurement, t_s: float) -> float:
+        """Take this step's ω_TD and motor torque; return ω_DH(t_s − delay_s), rad/s."""
+        self._k += 1
+        w = meas.omega_td_rad_s
+        if self._noise > 0:
+            w += self._noise * float(self._rng.standard_normal())
+        self.observer.step(w, meas.tau_motor_nm)
+        self._speeds.push(w)
+        e = self.observer.newest_state_step
+        if e < 0:
+            return 0.0
+        speeds = self._speeds.window(self._k, self._predictor.speed_steps)
+        # the viscous part of d from the latest estimate (eq 10 lumped); friction is
+        # not known here: a short horizon keeps its effect small
+        d = self._viscous * self.observer.omega_dh_estimate()
+        return float(self._predictor.predict(self.observer.hist, e, d, speeds)[0])

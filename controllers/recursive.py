@@ -76,11 +76,13 @@ from controllers.base import (
     Controller,
     ControllerParams,
     Measurement,
+    Mode,
 )
 from controllers.observer import (
     BoundaryHistories,
     BoundaryObserver,
     CharacteristicModel,
+    History,
     LinearPredictor,
     PredictorOutput,
     binomial_weights,
@@ -109,6 +111,8 @@ class RecursiveParams(ControllerParams):
     noise_rad_s : float
         Standard deviation of Gaussian noise added to the measured ω_TD, rad/s (seeded
         from the context's seed).
+    integral_rate_per_s : float
+        Rate at which the d correction removes a steady BHA error, 1/s (0: off).
     """
 
     k_d_per_s: float | None = None
@@ -117,6 +121,7 @@ class RecursiveParams(ControllerParams):
     output_feedback: bool = False
     observer_cutoff_hz: float = 5.0
     noise_rad_s: float = 0.0
+    integral_rate_per_s: float = 0.5
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -128,6 +133,11 @@ class RecursiveParams(ControllerParams):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.integral_rate_per_s) and self.integral_rate_per_s >= 0):
+            raise ConfigError(
+                "integral_rate_per_s must be a finite number >= 0, "
+                f"got {self.integral_rate_per_s!r}"
+            )
         if not (math.isfinite(self.noise_rad_s) and self.noise_rad_s >= 0):
             raise ConfigError(f"noise_rad_s must be a finite number >= 0, got {self.noise_rad_s!r}")
 
@@ -180,13 +190,20 @@ class Recursive(Controller):
                 m, params.observer_cutoff_hz, capacity
             )
             self._hist = self.observer.hist
-            ahead = self.observer.state_lag_steps  # k − e
-            lead = ahead - 1  # top inputs recorded after e (up to step k − 1)
+            # the observer's histories lag the truth by its filter's delay, d_f steps:
+            # model step = history step − d_f; the last d_f + 1 top inputs come from the
+            # measured ω_TD and the model's β¹(0) (LinearPredictor's speed block)
+            self._delay_steps = round(self.observer.filter_delay_s / h)
+            ahead = self.observer.state_lag_steps + self._delay_steps  # k − e (model)
+            lead = self.observer.state_lag_steps - 1  # filtered top inputs after e
+            speed_steps = self._delay_steps + 1
+            self._speeds = History(capacity)
         else:
             self.observer = None
             self._hist = BoundaryHistories(m, capacity)
             ahead = 0
             lead = 0
+            speed_steps = 0
         self._ahead = ahead
         # predictor outputs, each at t_k and t_{k+1} (the target's motion gives ω̇*):
         # ω_DH at t + t_tot; β^{i+1} at the junction i→i+1 at t + T_i (up[i+1] read
@@ -206,7 +223,7 @@ class Recursive(Controller):
             for j in range(-half, half + 2):
                 outputs.append(PredictorOutput("up", section, centre + j))
         self._rows_per_beta = 2 * half + 2
-        self.predictor = LinearPredictor(m, outputs, lead)
+        self.predictor = LinearPredictor(m, outputs, lead, speed_steps)
         # sensitivity of V_1 to d (per N·m) at t_k and t_{k+1}: the part due to d̂
         d_w = self.predictor.d_weights
         self._g_d = self._chain(float(d_w[0]), self._smoothed(d_w, 0), 0.0, 0.0, 1.0)
@@ -215,6 +232,12 @@ class Recursive(Controller):
         self._err_f = 0.0  # low-passed measured-minus-model β at the top, rad/s
         self._u_d = 0.0  # mode-2 disturbance torque of this step, N·m
         self._k = -1
+        self._d_corr_nm = 0.0  # integral correction of d, N·m
+        self._d_corr_max_nm = 0.2 * context.torque_limit_nm
+        self._d_corr_gain = (
+            params.integral_rate_per_s * m.bha_inertia_kgm2 * (m.bha_rate_per_s + self.k_d_per_s)
+        )
+        self._saturated = False
         self._rng = np.random.default_rng(context.seed)
 
     # ------------------------------------------------------------------ interface
@@ -243,6 +266,26 @@ class Recursive(Controller):
         return self._u_d
 
     # ------------------------------------------------------------------ the law
+    def _integrate_d(self, meas: Measurement, t_s: float) -> None:
+        """Slow integral correction of d from the BHA's steady error (see the docstring).
+
+        With the BHA rate λ = a + K_D a mismatch δd of d leaves ``e = −δd/(I_BHA λ)``;
+        ``δd̂' = −ρ·I_BHA·λ·e`` removes it at rate ρ.  It runs only while the bit turns
+        (the lumped d is constant only then), in mode 2 or without the switching mode,
+        frozen while the command saturates, bounded to 20 % of the torque limit.
+        """
+        if self._d_corr_gain == 0.0 or self.mode in (Mode.WAIT, Mode.BREAK):
+            return
+        if self.observer is None:
+            omega, t_est = meas.omega_dh_rad_s, t_s
+        else:
+            omega, t_est = self.observer.omega_dh_estimate(), t_s - self.observer.latency_s
+        if abs(omega) <= 1.0 or self._saturated:
+            return
+        e = omega - self.context.reference.value(t_est)
+        corr = self._d_corr_nm - self._d_corr_gain * e * self.model.period_s
+        self._d_corr_nm = min(max(corr, -self._d_corr_max_nm), self._d_corr_max_nm)
+
     def _smoothed(self, values: np.ndarray, lead_step: int) -> list[float]:
         """Smoothed β of every junction and the top (last) at t_k (0) or t_{k+1} (1)."""
         w = self._smooth
@@ -288,15 +331,20 @@ class Recursive(Controller):
             e = self._k
         else:
             self.observer.step(w_td, meas.tau_motor_nm)
-            e = self._k - self._ahead
+            self._speeds.push(w_td)
+            e = self.observer.newest_state_step  # history step of the newest state
         s = t_s + self._t_tot
         ref = self.context.reference
         w_ref, w_ref_next = ref.value(s), ref.value(s + h)
         dw_ref, dw_ref_next = ref.derivative(s, 1), ref.derivative(s + h, 1)
-        d_visc = m.viscous_nms * w_ref
+        self._integrate_d(meas, t_s)
+        d_visc = m.viscous_nms * w_ref + self._d_corr_nm
         n = m.sections
         if e >= 0:
-            pred = self.predictor.predict(self._hist, e, d_visc)
+            speeds = None
+            if self.observer is not None:
+                speeds = self._speeds.window(self._k, self.predictor.speed_steps)
+            pred = self.predictor.predict(self._hist, e, d_visc, speeds)
         else:
             pred = np.zeros(len(self.predictor.outputs))
         # the upgoing waves, predicted around the times they are needed and smoothed
@@ -330,7 +378,11 @@ class Recursive(Controller):
         v1_d, v1_d_next = self._g_d * d_hat, self._g_d_next * d_hat
         self._u_d = i_td * (0.5 * (v1_d_next - v1_d) / h + 0.5 * self.k_0_per_s * v1_d)
         d_part = v1_d
+        limit = self.context.torque_limit_nm
+        total = u + (self._u_d if self.mode is Mode.CANCEL else 0.0)
+        self._saturated = abs(total) >= limit
         self._record(
+            d_correction_nm=self._d_corr_nm,
             reference_rad_s=w_ref,
             omega_dh_pred_rad_s=omega_pred + float(self.predictor.d_weights[0]) * d_hat,
             v1_rad_s=v1 + d_part,
