@@ -24,8 +24,6 @@ from plant_emulator.node import (
 )
 from tests.drivers.fake_nodes import START_TIMEOUT_S, bench
 
-BUSES = ["remote", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)]
-
 
 def _in_process(scenario, duration_s, link=None):
     channel = f"real-{uuid.uuid4().hex[:8]}"
@@ -71,7 +69,9 @@ def test_lockstep_with_latency_applies_each_command_exactly_five_steps_later():
     assert applied[5:] == on_wire[: len(applied) - 5]
 
 
-@pytest.mark.parametrize("bus", BUSES)
+# Over remote only: the vcan variant of the watchdog test (fake plant, test_two_process)
+# runs in the CI VM, where starting the real plant and controller takes most of a minute.
+@pytest.mark.parametrize("bus", ["remote"])
 def test_watchdog_with_the_real_plant_and_controller(bus):
     watchdog, period = 0.1, 0.01
     plant_cfg = {"period_s": period, "steps": 400, "clock": "realtime", "watchdog_s": watchdog}

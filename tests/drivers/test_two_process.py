@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import statistics
 import time
+from dataclasses import dataclass
 
 import pytest
 
@@ -24,6 +25,23 @@ from tests.drivers.fake_nodes import (
 BUSES = ["remote", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)]
 PERIOD = 0.01
 RESULT_TIMEOUT_S = 120.0
+
+
+@dataclass(frozen=True)
+class Pace:
+    """Realtime settings per bus.  The vcan variants run in CI inside a software-emulated
+    VM where Python is about 20 times slower: the same checks at a tenth of the rate."""
+
+    period_s: float
+    steps: int
+    latency_s: float
+    watchdog_s: float
+
+
+PACE = {
+    "remote": Pace(period_s=0.01, steps=300, latency_s=0.05, watchdog_s=0.1),
+    "socketcan:vcan0": Pace(period_s=0.1, steps=60, latency_s=0.3, watchdog_s=0.5),
+}
 
 
 def _run_lockstep(
@@ -59,7 +77,7 @@ def test_lockstep_latency_and_quantisation_are_exact(bus):
         measurement=PathImpairment(latency_s=0.02, speed_lsb_rad_s=0.01),
         seed=3,
     )
-    steps = 400
+    steps = 400 if bus == "remote" else 150
     p, c = _run_lockstep(bus, link, steps, law="ramp_offset")
     records = p["records"]
     assert [r[0] for r in records] == list(range(steps))
@@ -80,7 +98,8 @@ def test_lockstep_latency_and_quantisation_are_exact(bus):
         assert abs(omega / 0.01 - round(omega / 0.01)) < 1e-6
 
 
-@pytest.mark.parametrize("bus", BUSES)
+# The link runs in the nodes, whatever the transport: statistics need no vcan variant.
+@pytest.mark.parametrize("bus", ["remote"])
 def test_lockstep_drop_rate_within_statistical_bounds(bus):
     p_drop, steps = 0.2, 2000
     link = LinkImpairments(command=PathImpairment(drop_probability=p_drop), seed=11)
@@ -96,11 +115,11 @@ def test_lockstep_drop_rate_within_statistical_bounds(bus):
 
 @pytest.mark.parametrize("bus", BUSES)
 def test_realtime_latency_is_the_configured_one_within_one_period(bus):
-    latency = 0.05
+    pace = PACE[bus]
+    period, latency, steps = pace.period_s, pace.latency_s, pace.steps
     link = LinkImpairments(command=PathImpairment(latency_s=latency))
-    steps = 300
-    plant_cfg = {"period_s": PERIOD, "steps": steps, "clock": "realtime", "watchdog_s": 0.5}
-    ctrl_cfg = {"period_s": PERIOD, "clock": "realtime", "handshake_timeout_s": 20.0}
+    plant_cfg = {"period_s": period, "steps": steps, "clock": "realtime", "watchdog_s": 5 * latency}
+    ctrl_cfg = {"period_s": period, "clock": "realtime", "handshake_timeout_s": 20.0}
     with bench(bus, clock="realtime") as b:
         plant = b.spawn("plant", role="plant", config=plant_cfg, link=link, paths=["command"])
         ctrl = b.spawn("controller", role="controller", config=ctrl_cfg, law="ramp")
@@ -111,36 +130,40 @@ def test_realtime_latency_is_the_configured_one_within_one_period(bus):
     assert p["ok"], p.get("trace")
     assert c["ok"], c.get("trace")
     # The torque applied over step j came from the measurement of step torque/10.
-    lags = [(r[0] - r[1] / 10.0) * PERIOD for r in p["records"] if r[1] > 0]
+    lags = [(r[0] - r[1] / 10.0) * period for r in p["records"] if r[1] > 0]
     assert len(lags) > steps // 2
     assert min(lags) >= latency - 1e-9  # never earlier than the link allows
     median = statistics.median(lags)
-    assert latency - 1e-9 <= median <= latency + PERIOD + 1e-9, median
-    within = sum(latency - 1e-9 <= lag <= latency + PERIOD + 1e-9 for lag in lags) / len(lags)
+    assert latency - 1e-9 <= median <= latency + period + 1e-9, median
+    within = sum(latency - 1e-9 <= lag <= latency + period + 1e-9 for lag in lags) / len(lags)
     assert within >= 0.9, f"{within:.0%} of steps within one period of {latency} s"
 
 
 @pytest.mark.parametrize("bus", BUSES)
 def test_watchdog_zeroes_torque_when_the_controller_dies_and_recovers(bus):
-    watchdog, steps = 0.1, 400
-    plant_cfg = {"period_s": PERIOD, "steps": steps, "clock": "realtime", "watchdog_s": watchdog}
-    ctrl_cfg = {"period_s": PERIOD, "clock": "realtime", "handshake_timeout_s": 20.0}
+    pace = PACE[bus]
+    period, watchdog = pace.period_s, pace.watchdog_s
+    steps = round(60.0 / period)  # long enough for a second controller to start
+    plant_cfg = {"period_s": period, "steps": steps, "clock": "realtime", "watchdog_s": watchdog}
+    ctrl_cfg = {"period_s": period, "clock": "realtime", "handshake_timeout_s": 20.0}
 
-    def is_cmd(f):
-        return f.name == "TORQUE_CMD"
+    def meas(tripped):
+        return lambda f: f.name == "PLANT_MEAS" and f.values["watchdog_tripped"] == tripped
 
     with bench(bus, clock="realtime") as b:
         plant = b.spawn("plant", role="plant", config=plant_cfg)
         first = b.spawn("controller", role="controller", config=ctrl_cfg, law="constant")
         b.supervisor.wait_ready(timeout_s=START_TIMEOUT_S)
         b.supervisor.start()
-        b.wait_frames(is_cmd, count=50)
+        b.wait_frames(lambda f: f.name == "TORQUE_CMD", count=20, timeout_s=START_TIMEOUT_S)
         first.kill()
         killed_ns = time.monotonic_ns()
-        b.wait_frames(lambda f: f.name == "PLANT_MEAS" and f.values["watchdog_tripped"] == 1)
+        b.wait_frames(meas(1), timeout_s=START_TIMEOUT_S)
         # A new controller: valid commands return, the watchdog clears.
         b.spawn("controller2", role="controller", config=ctrl_cfg, law="constant")
-        b.wait_frames(lambda f: f.name == "PLANT_MEAS" and f.values["watchdog_tripped"] == 0)
+        b.wait_frames(meas(0), timeout_s=START_TIMEOUT_S)
+        b.wait_frames(meas(0), count=10, timeout_s=START_TIMEOUT_S)
+        b.supervisor.stop()
         p = plant.result(RESULT_TIMEOUT_S)
     assert p["ok"], p.get("trace")
     records = p["records"]
@@ -152,9 +175,9 @@ def test_watchdog_zeroes_torque_when_the_controller_dies_and_recovers(bus):
     assert tripped
     # The deadline that zeroed the torque is at most watchdog + one period after the
     # last valid command, and the tick ran within its period.
-    assert deadline_ns - last_rx_ns <= (watchdog + PERIOD) * 1e9, (deadline_ns - last_rx_ns) / 1e6
-    assert deadline_ns - killed_ns <= (watchdog + PERIOD) * 1e9
-    assert decided_ns - deadline_ns < PERIOD * 1e9
+    assert deadline_ns - last_rx_ns <= (watchdog + period) * 1e9, (deadline_ns - last_rx_ns) / 1e6
+    assert deadline_ns - killed_ns <= (watchdog + period) * 1e9
+    assert decided_ns - deadline_ns < period * 1e9
     # Zero until valid commands return, then the torque again, watchdog cleared.
     tail = after[zero:]
     recovered = next(i for i, r in enumerate(tail) if not r[2])
