@@ -205,3 +205,22 @@ def test_clamp_reports_what_it_clipped():
     )
     assert clipped == ("omega_td", "tau_td")
     assert values["omega_td"] == CODEC.spec("PLANT_MEAS").signals["omega_td"].maximum
+
+
+def test_cantools_decode_reads_candump_output():
+    """The README's ``candump vcan0 | python -m cantools decode drivers/drillbench.dbc``."""
+    import subprocess
+    import sys
+
+    values = {"torque": 1234.5, "seq_echo": 3, "mode": 1, "alive": 7}
+    data = CODEC.encode("TORQUE_CMD", values)
+    line = f"  vcan0  110   [8]  {' '.join(f'{b:02X}' for b in data)}\n"
+    out = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", str(DBC_PATH)],
+        input=line,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    assert "TORQUE_CMD(" in out and "torque: 1234.5 Nm" in out and "mode: TORQUE" in out
