@@ -143,17 +143,19 @@ class RecursiveParams(ControllerParams):
 
 
 def default_bha_rate_per_s(string: StringParams) -> float:
-    """Default closed-loop BHA rate λ = a + K_D, 1/s: 2.5·ζ₁/(I_BHA + I_N).
+    """Default closed-loop BHA rate λ = a + K_D, 1/s: 1.5·ζ₁/(I_BHA + I_N).
 
     ``ζ₁/(I_BHA + I_N)`` (I_N: inertia of the bottom section) is the rate at which the
-    top section's impedance can move the lower inertia; faster targets saturate the
-    30 kN·m drive after a break-away.  The factor 2.5 comes from a sweep of
-    λ ∈ {1, 2, 3, 4, 6, 10} 1/s on paper-b and paper-c with disturbance rejection (best
-    residual oscillation and fewest re-sticks at 3-4 1/s; see tests/controllers).
+    top section's impedance can move the lower inertia; much faster targets only
+    saturate the drive after a break-away.  The factor comes from a sweep of
+    λ ∈ {1, 1.5, 2, 2.5, 3, 3.5, 4, 6} 1/s on paper-b and paper-c with disturbance
+    rejection (both break modes): paper-b never re-sticks with the speed-limited break
+    at any λ; paper-c's post-release transient is sensitive (window-1 residual 3-15 rpm
+    across λ = 2.5-4) and λ ≈ 2.5 gave the lowest.  Paper-a is insensitive.
     """
     lower = string.sections[-1]
     inertia = string.bha_inertia_kgm2 + lower.inertia_per_length_kgm * lower.length_m
-    return 2.5 * string.sections[0].impedance_nms / inertia
+    return 1.5 * string.sections[0].impedance_nms / inertia
 
 
 class Recursive(Controller):
