@@ -45,7 +45,7 @@ def release_time_s(result) -> float:
 
 # ---------------------------------------------------------------- scenario A
 def test_a_state_feedback_tracks_without_overshoot_or_residual_oscillation():
-    result, m = run("paper-a")
+    _result, m = run("paper-a")
     assert m["completed"]
     for w in m["windows"]:
         assert w["overshoot_pct"] < 2.0, w
@@ -57,7 +57,9 @@ def test_a_state_feedback_tracks_without_overshoot_or_residual_oscillation():
 
 @pytest.mark.parametrize("noise", [0.0, NOISE_RAD_S])
 def test_a_output_feedback_tracks_from_surface_measurements(noise):
-    result, m = run("paper-a", "controller.output_feedback=true", f"controller.noise_rad_s={noise}")
+    _result, m = run(
+        "paper-a", "controller.output_feedback=true", f"controller.noise_rad_s={noise}"
+    )
     for w in m["windows"]:
         assert w["overshoot_pct"] < 2.0, w
         # achieved: 0.0 rpm without noise, 0.73 rpm with 0.001 rad/s of noise
@@ -145,9 +147,9 @@ ALL_RUNS = [
 ]
 
 
-@pytest.mark.parametrize("key", ALL_RUNS, ids=lambda k: "|".join(k))
+@pytest.mark.parametrize("key", ALL_RUNS, ids="|".join)
 def test_torque_limit_is_respected_and_every_command_is_finite(key):
-    result, m = run(*key)
+    result, _m = run(*key)
     assert np.all(np.isfinite(result.tau_motor_nm))
     assert np.max(np.abs(result.tau_motor_nm)) <= LIMIT_NM
     raw = result.internals["command_raw_nm"]
