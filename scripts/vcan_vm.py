@@ -235,15 +235,15 @@ mount -t tmpfs -o size=75% rw /rw
 mkdir -p /rw/upper /rw/work
 mount -t overlay -o lowerdir=/host,upperdir=/rw/upper,workdir=/rw/work root /newroot \
   || die "mount overlay root"
-for d in /proc /sys /dev /tmp /run; do mkdir -p /newroot$d; done
+# /tmp and /run stay the overlay's (writable, in RAM): a tmpfs there would hide a
+# checkout or venv that lives under them on the host.
+for d in /proc /sys /dev /run; do mkdir -p /newroot$d; done
 mount -t proc proc /newroot/proc
 mount -t sysfs sys /newroot/sys
 mount -t devtmpfs dev /newroot/dev
 mkdir -p /newroot/dev/pts /newroot/dev/shm
 mount -t devpts devpts /newroot/dev/pts
 mount -t tmpfs shm /newroot/dev/shm
-mount -t tmpfs tmp /newroot/tmp
-mount -t tmpfs run /newroot/run
 mkdir -p /newroot/run/vcan-vm
 mount --move /results /newroot/run/vcan-vm
 echo "MARK root ready at uptime $(up) s"
@@ -299,7 +299,9 @@ def build_initramfs(kernel: Kernel, busybox: Path, modules: list[Path], cache: P
     return out
 
 
-def guest_script(python: str, pytest_args: list[str], results: str, before: str = "") -> str:
+def guest_script(
+    python: str, pytest_args: list[str], results: str, before: str = "", test_timeout: float = 90
+) -> str:
     """The script run inside the chroot: vcan0 up, then pytest; its status to the share."""
     env = {
         "PATH": "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
@@ -328,6 +330,10 @@ def guest_script(python: str, pytest_args: list[str], results: str, before: str 
             f"--junitxml={results}/junit.xml",
             "-o",
             "junit_family=xunit1",  # keeps record_property (the ping-pong's round-trip times)
+            "-o",
+            # pytest-timeout: a hung test fails with its stack and the others still run,
+            # instead of the VM deadline cutting the run short with no report.
+            f"timeout={test_timeout:g}",
             *pytest_args,
         ]
     )
@@ -380,7 +386,9 @@ def vcan_test_files(python: str) -> list[str]:
         return []
     if proc.returncode != 0:
         return []
-    return sorted({line.split("::", 1)[0] for line in proc.stdout.splitlines() if "::" in line})
+    files = {line.split("::", 1)[0] for line in proc.stdout.splitlines() if "::" in line}
+    # tests/vcan/ first: its quick checks of vcan0 itself report even if a later test hangs.
+    return sorted(files, key=lambda f: (not f.startswith("tests/vcan/"), f))
 
 
 # --------------------------------------------------------------------------- running
@@ -559,6 +567,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         help="seconds for the whole VM part, retry included (default: 220)",
     )
     p.add_argument(
+        "--test-timeout",
+        type=float,
+        default=90.0,
+        help="pytest-timeout for each test in the VM, in seconds (default: 90)",
+    )
+    p.add_argument(
         "--cache",
         default=str(REPO / ".ci" / "vm-cache"),
         help="initramfs cache and run folders (default: .ci/vm-cache)",
@@ -570,8 +584,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     )
     p.add_argument("pytest_args", nargs="*", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    if args.smp < 1 or args.timeout <= 0 or args.boot_timeout <= 0:
-        p.error("--smp, --timeout and --boot-timeout must be positive")
+    if min(args.smp, args.timeout, args.boot_timeout, args.test_timeout) <= 0:
+        p.error("--smp, --timeout, --boot-timeout and --test-timeout must be positive")
     return args
 
 
@@ -614,7 +628,7 @@ def main(argv: list[str] | None = None) -> int:
     for attempt in (1, 2):
         run_dir = Path(tempfile.mkdtemp(prefix="run-", dir=cache))
         guest = "/run/vcan-vm"  # where init mounts the results share inside the chroot
-        script = guest_script(python, pytest_args, guest, args.before)
+        script = guest_script(python, pytest_args, guest, args.before, args.test_timeout)
         (run_dir / "guest.sh").write_text(script)
         cmd = qemu_command(qemu, kernel, initrd, run_dir, args)
         say(f"booting (attempt {attempt}, run folder {run_dir}): {shlex.join(cmd)}")
