@@ -367,3 +367,36 @@ def test_schedule_is_absolute_and_counts_overruns():
 )
 def test_unwrap_step_picks_the_nearest(seq, estimate, expected):
     assert unwrap_step(seq, estimate) == expected
+
+
+def test_realtime_link_holds_frames_back_on_the_monotonic_clock():
+    """Send side and receive side: a frame is released no earlier than its latency."""
+    import time
+
+    channel = f"rt-link-{uuid.uuid4().hex[:8]}"
+    a, b = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
+    try:
+        imp = LinkImpairments(command=PathImpairment(latency_s=0.03, torque_lsb_nm=5.0))
+        sender = Port(a, CODEC, node="controller", link=Link(imp, CODEC, clock="realtime"))
+        receiver = Port(b, CODEC, node="plant")
+        values = {"torque": 12.3, "seq_echo": 0, "mode": 1, "alive": 0}
+        t0 = time.monotonic_ns()
+        assert sender.send("TORQUE_CMD", values) is None  # held back
+        assert receiver.receive(time.monotonic_ns()) is None
+        while sender.pending:  # the sender releases it while it waits in receive()
+            sender.receive(t0 + 200_000_000)
+        frame = receiver.receive(time.monotonic_ns() + 1_000_000_000)
+        assert frame is not None and time.monotonic_ns() - t0 >= 30_000_000
+        assert frame.values["torque"] == 10.0  # quantised on release
+
+        # Receive side: the plant's port holds an incoming command back.
+        plant = Port(b, CODEC, node="plant", link=Link(imp, CODEC, clock="realtime"))
+        plain = Port(a, CODEC, node="controller")
+        t0 = time.monotonic_ns()
+        plain.send("TORQUE_CMD", values)
+        frame = plant.receive(t0 + 1_000_000_000)
+        assert frame is not None and time.monotonic_ns() - t0 >= 30_000_000
+        assert frame.values["torque"] == 10.0
+    finally:
+        a.shutdown()
+        b.shutdown()
