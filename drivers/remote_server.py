@@ -25,6 +25,7 @@ import os
 import select
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -143,8 +144,11 @@ class RemoteServerProcess:
         # The child must import drivers from the same tree as us.
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+        # stderr goes to a file, not a pipe: tracebacks of clients that vanish (a killed
+        # node) would otherwise fill a pipe nobody reads and block the server.
+        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - lives as long as the server
         self._proc = subprocess.Popen(
-            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, env=env
         )
         try:
             info = self._read_address(start_timeout_s)
@@ -170,9 +174,8 @@ class RemoteServerProcess:
                     break
                 line += chunk
         if not line.endswith(b"\n"):
-            err = b""
-            if self._proc.poll() is not None and self._proc.stderr is not None:
-                err = self._proc.stderr.read()
+            self._stderr.seek(0)
+            err = self._stderr.read()
             tail = err.decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
             raise BusError(f"the remote CAN server did not start within {timeout_s} s: {tail[0]}")
         return json.loads(line)
@@ -200,9 +203,9 @@ class RemoteServerProcess:
                 break
             except subprocess.TimeoutExpired:
                 continue
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
+        if proc.stdout is not None:
+            proc.stdout.close()
+        self._stderr.close()
 
     def __enter__(self) -> RemoteServerProcess:
         return self
