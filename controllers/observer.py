@@ -79,6 +79,8 @@ class CharacteristicModel:
     viscous_nms : float
         The string's viscous damping lumped as a torque per unit speed, ``k_t·Σ J ρ l``,
         N·m·s/rad (the viscous part of the paper's d, eq 10).
+    section_lengths_m : tuple of float
+        Length of each section, m.
     """
 
     period_s: float
@@ -88,6 +90,7 @@ class CharacteristicModel:
     top_drive_inertia_kgm2: float
     bha_inertia_kgm2: float
     viscous_nms: float
+    section_lengths_m: tuple[float, ...] = ()
 
     @classmethod
     def of(cls, string: StringParams, period_s: float) -> CharacteristicModel:
@@ -114,6 +117,7 @@ class CharacteristicModel:
             top_drive_inertia_kgm2=string.top_drive_inertia_kgm2,
             bha_inertia_kgm2=string.bha_inertia_kgm2,
             viscous_nms=string.damping_per_s * inertia,
+            section_lengths_m=tuple(sec.length_m for sec in string.sections),
         )
 
     @property
@@ -418,8 +422,8 @@ class LowPass2:
     """Second-order Butterworth low-pass, discretised by the bilinear transform.
 
     Explicit state (transposed direct form II).  Its group delay at DC,
-    ``√2/(2π f_c)``, is reported as :attr:`delay_s` (for smooth signals the filter acts as
-    that delay).
+    ``√2·h/(2·tan(π f_c h))`` (≈ ``√2/(2π f_c)``), is reported as :attr:`delay_s` (for
+    smooth signals the filter acts as that delay).
 
     Parameters
     ----------
@@ -447,7 +451,8 @@ class LowPass2:
         self._a2 = (1.0 - q * k + k * k) * norm
         self._s1 = 0.0
         self._s2 = 0.0
-        self.delay_s = q / (2.0 * math.pi * cutoff_hz)
+        # bilinear transform: the prewarped prototype's DC delay √2/ω_a, ω_a = 2k/h
+        self.delay_s = q * period_s / (2.0 * k)
         self.started = False
 
     def reset(self, value: float) -> None:
@@ -496,9 +501,11 @@ class BoundaryObserver:
         # the cut-off is nudged so that the filter's DC delay √2/(2π f_c) is a whole
         # number of periods: the predictors then shift the histories exactly
         h = model.period_s
-        steps = max(1, round(math.sqrt(2.0) / (2.0 * math.pi * cutoff_hz * h)))
-        #: Cut-off actually used, Hz.
-        self.cutoff_hz = math.sqrt(2.0) / (2.0 * math.pi * steps * h)
+        LowPass2(cutoff_hz, h)  # validates the requested cut-off
+        k = math.tan(math.pi * cutoff_hz * h)
+        steps = max(1, round(math.sqrt(2.0) / (2.0 * k)))
+        #: Cut-off actually used, Hz (its filter delay is ``steps`` periods).
+        self.cutoff_hz = math.atan(math.sqrt(2.0) / (2.0 * steps)) / (math.pi * h)
         self._lp_omega = LowPass2(self.cutoff_hz, h)
         self._lp_tau = LowPass2(self.cutoff_hz, h)
         self._omega = [0.0, 0.0]  # ω_TD at k−2, k−1
@@ -564,6 +571,39 @@ class BoundaryObserver:
     def omega_dh_estimate(self) -> float:
         """Newest ω_DH estimate, rad/s (of the time ``t_k − latency_s``)."""
         return self.hist.omega_dh.at(self.hist.omega_dh.newest)
+
+    def profile(self, x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Estimated speed and torque along the string at the newest complete state.
+
+        Eqs 54-55 from the boundary histories: in section i (top at depth x_i, wave
+        speed c_i) ``α(t, x) = down[i](t − (x − x_i)/c_i)`` and
+        ``β(t, x) = up[i](t − (x_{i+1} − x)/c_i)``, at the step :attr:`newest_state_step`
+        (the time ``t_k − latency_s``).  Pure.
+
+        Parameters
+        ----------
+        x_m : array
+            Depths, m (0 … L of the model's sections).
+
+        Returns
+        -------
+        omega_rad_s, tau_nm : arrays
+            Speed, rad/s, and torque, N·m, at ``x_m``.
+        """
+        m = self.model
+        e = self.newest_state_step
+        x = np.asarray(x_m, dtype=float)
+        omega = np.empty_like(x)
+        tau = np.empty_like(x)
+        tops = np.concatenate([[0.0], np.cumsum(m.section_lengths_m)])
+        for j, xj in enumerate(x):
+            i = min(int(np.searchsorted(tops, xj, side="right")) - 1, m.sections - 1)
+            frac = min(max((xj - tops[i]) / m.section_lengths_m[i], 0.0), 1.0)
+            a = self.hist.down[i].read(e - frac * m.delay_steps[i])
+            b = self.hist.up[i].read(e - (1.0 - frac) * m.delay_steps[i])
+            omega[j] = 0.5 * (a + b)
+            tau[j] = 0.5 * m.zeta_nms[i] * (a - b)
+        return omega, tau
 
 
 class SecondOrderLowPass:
