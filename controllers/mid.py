@@ -50,6 +50,11 @@ class MIDParams(ControllerParams):
         Add the flatness feedforward of the planned reference.
     lumped_damping : bool
         Lump the string's viscous damping at the BHA in the feedforward.
+    observer_cutoff_hz : float
+        Output feedback: cut-off of the observer's low-pass on ω_TD and the torque
+        estimated from ω̇_TD (controllers/observer.py), Hz.
+    noise_rad_s : float
+        Output feedback: standard deviation of seeded Gaussian noise on ω_TD, rad/s.
     """
 
     output_feedback: bool = False
@@ -60,9 +65,15 @@ class MIDParams(ControllerParams):
     feedforward: bool = True
     lumped_damping: bool = True
     feedback_lowpass_hz: float = 0.0
+    observer_cutoff_hz: float = 5.0
+    noise_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not (math.isfinite(self.noise_rad_s) and self.noise_rad_s >= 0):
+            raise ConfigError(f"noise_rad_s must be >= 0, got {self.noise_rad_s!r}")
+        if not (math.isfinite(self.observer_cutoff_hz) and self.observer_cutoff_hz > 0):
+            raise ConfigError(f"observer_cutoff_hz must be > 0, got {self.observer_cutoff_hz!r}")
         if not self.feedback_lowpass_hz >= 0:
             raise ConfigError(f"feedback_lowpass_hz must be >= 0, got {self.feedback_lowpass_hz!r}")
         if not self.derivative_window_s > 0:
@@ -95,7 +106,16 @@ class MID(Controller):
             designed.s0_per_s,
             designed.delay_s,
         )
-        self._source = downhole_source(params.output_feedback, context)
+        if params.output_feedback:
+            # the observer with this law's filter and noise settings (same source as
+            # downhole_source(True, context), which uses the observer's defaults)
+            from controllers.observer import DownholeObserver
+
+            self._source = DownholeObserver(
+                context, cutoff_hz=params.observer_cutoff_hz, noise_rad_s=params.noise_rad_s
+            )
+        else:
+            self._source = downhole_source(False, context)
         period = context.period_s
         # look-back from the newest sample to the instant the law evaluates
         lookback = self.gains.delay_s - 0.5 * period - self._source.delay_s
