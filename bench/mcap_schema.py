@@ -175,7 +175,10 @@ class MessageSchema:
         #: The schema record's data: a serialized FileDescriptorSet (MCAP ``protobuf`` encoding).
         self.data: bytes = fds.SerializeToString()
         pool = descriptor_pool.DescriptorPool()
-        pool.Add(self.file)
+        try:
+            pool.Add(self.file)
+        except TypeError as err:  # what protobuf raises for a descriptor it refuses
+            raise ConfigError(f"schema {name}: {err}") from err
         self.message_class: type[Message] = message_factory.GetMessageClass(
             pool.FindMessageTypeByName(self.full_name)
         )
@@ -240,6 +243,9 @@ class MessageSchema:
                     type=_LENGTH_DELIMITED[f.kind],
                     label=_F.LABEL_OPTIONAL,
                 )
+        for field in msg.field:
+            # field names are unique, their camelCase JSON forms need not be ("a_b", "aB")
+            field.json_name = field.name
         if self.comment:
             loc = fdp.source_code_info.location.add(path=[4, 0])
             loc.leading_comments = " " + self.comment

@@ -91,6 +91,8 @@ TOPICS = {
 
 #: Version of the log layout (topics, schemas, metadata names) readers may check.
 LOG_FORMAT_VERSION = "1"
+_BATCH = 64  # messages queued before they are encoded
+_QUEUE_NS = 200_000_000  # …or after this long, ns
 MCAP_FILE = "run.mcap"
 RRD_FILE = "run.rrd"
 
@@ -409,6 +411,8 @@ class Recorder:
         self._frames = 0
         self._undecodable = 0
         self._channel_names: dict[Any, bytes] = {}
+        self._pending: list[tuple[Callable[..., None], tuple]] = []
+        self._queued_at_ns = 0
         self._metadata_written: set[str] = set()
         self.rerun: RerunSink | None = None
         try:
@@ -542,6 +546,27 @@ class Recorder:
             raise RecordingClosedError(f"{self.mcap_path}: the recording is finished")
 
     # ------------------------------------------------------------------ signals
+    # Each call only stamps the message and queues it; every _BATCH messages the queue is
+    # encoded in one tight loop.  In a control loop the recorder's code runs cold after
+    # the plant's numpy work, and costs 3-5x what it does hot: batching keeps it hot.
+    # Order is kept (one queue), and the queue drains before any flush, so the 1 s bound
+    # on what a kill loses holds (plus at most _BATCH messages).
+
+    def _queue(self, encode: Callable[..., None], args: tuple) -> None:
+        pending = self._pending
+        pending.append((encode, args))
+        if len(pending) >= _BATCH:
+            self._drain()
+        elif len(pending) == 1:
+            self._queued_at_ns = time.monotonic_ns()
+        elif time.monotonic_ns() - self._queued_at_ns > _QUEUE_NS:
+            self._drain()  # a quiet bus: do not hold messages back
+
+    def _drain(self) -> None:
+        pending, self._pending = self._pending, []
+        for encode, args in pending:
+            encode(*args)
+
     def frame(
         self,
         msg: Any,
@@ -556,7 +581,8 @@ class Recorder:
         Parameters
         ----------
         msg : can.Message
-            The frame as python-can gives it.
+            The frame as python-can gives it (kept, unchanged, until it is encoded a few
+            dozen messages later: do not reuse the object).
         sim_ns : int
             Simulation time, ns (the step the frame belongs to, or the plant's time now).
         recv_ns, sent_ns : int, optional
@@ -572,6 +598,12 @@ class Recorder:
             log, pub = self._times(sim_ns, recv_ns, sent_ns)
         else:
             log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
+        self._frames += 1
+        self._queue(self._encode_frame, (msg, sim_ns, log, pub, decoded))
+
+    def _encode_frame(
+        self, msg: Any, sim_ns: int, log: int, pub: int, decoded: Mapping[str, Any] | None
+    ) -> None:
         data = bytes(msg.data)
         body = self._raw.pack(
             (
@@ -596,7 +628,6 @@ class Recorder:
                 self._channel_names[channel] = key
             body += key
         self._add(self._raw_id, log, pub, body)
-        self._frames += 1
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
         fid = msg.arbitration_id
@@ -611,13 +642,14 @@ class Recorder:
                 decoded = target.message.decode(data, decode_choices=False)
             except (CanDecodeError, ValueError, KeyError, IndexError) as err:
                 self._undecodable += 1
-                self.event(
+                self._encode_event(
                     sim_ns,
+                    log,
+                    "warning",
+                    "recorder",
+                    "undecodable",
+                    target.spec.frame_name,
                     f"cannot decode {target.spec.frame_name}: {err}",
-                    level="warning",
-                    source="recorder",
-                    kind="undecodable",
-                    frame=target.spec.frame_name,
                 )
                 return
         try:
@@ -670,9 +702,12 @@ class Recorder:
             log, pub = self._times(sim_ns, recv_ns, sent_ns)
         else:
             log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
+        self._steps += 1
+        self._queue(self._encode_plant, (sim_ns, log, pub, truth))
+
+    def _encode_plant(self, sim_ns: int, log: int, pub: int, truth: PlantTruth) -> None:
         row = (sim_ns, *truth)
         self._add(self._plant_id, log, pub, self._plant_pack(row))
-        self._steps += 1
         if self.rerun is not None:
             self.rerun.plant(log, row)
 
@@ -691,10 +726,25 @@ class Recorder:
         """Speed and torque along the string (cell centres, top to bottom), ~10 Hz.
 
         ``x_m`` is measured depth, m; ``omega_rad_s`` rad/s; ``tau_nm`` N·m; ``stuck``
-        the cells held by static friction.  Stored as float32.
+        the cells held by static friction.  Stored as float32.  The arrays are kept
+        until encoded (a few dozen messages later): pass arrays nobody changes.
         """
-        self._check()
+        if self._finished:
+            self._check()
         log, pub = self._times(sim_ns, recv_ns, sent_ns)
+        self._queue(self._encode_profile, (sim_ns, step, log, pub, x_m, omega_rad_s, tau_nm, stuck))
+
+    def _encode_profile(
+        self,
+        sim_ns: int,
+        step: int,
+        log: int,
+        pub: int,
+        x_m: np.ndarray,
+        omega_rad_s: np.ndarray,
+        tau_nm: np.ndarray,
+        stuck: np.ndarray | None,
+    ) -> None:
         p = self._profile
         body = (
             p.pack((sim_ns, step))
@@ -704,7 +754,7 @@ class Recorder:
         )
         if stuck is not None:
             body += len_field(p.key("stuck"), bools_payload(stuck))
-        self._writer.add(self._profile_id, log, pub, body)
+        self._add(self._profile_id, log, pub, body)
         if self.rerun is not None:
             self.rerun.profile(sim_ns, log, x_m, omega_rad_s, tau_nm)
 
@@ -721,7 +771,7 @@ class Recorder:
         """The controller's internal terms of one step (names fixed at the first call).
 
         Names missing later are recorded as NaN; names that appear later go to the
-        message's ``extra`` map.
+        message's ``extra`` map.  ``values`` is read at once (a live mapping is fine).
         """
         if self._finished:
             self._check()
@@ -729,38 +779,56 @@ class Recorder:
             log, pub = self._times(sim_ns, recv_ns, sent_ns)
         else:
             log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
+        self._queue(
+            self._encode_internals,
+            (sim_ns, step, compute_ns, log, pub, tuple(values), tuple(values.values())),
+        )
+
+    def _encode_internals(
+        self,
+        sim_ns: int,
+        step: int,
+        compute_ns: int,
+        log: int,
+        pub: int,
+        keys: tuple[str, ...],
+        values: tuple[float, ...],
+    ) -> None:
         schema = self._internals
         if schema is None:
-            schema = internals_schema(list(values))
+            schema = internals_schema(list(keys))
             self._internals = schema
             self._internals_names = schema.scalar_names[3:]
             self._internals_id = self._schema_channel(schema, TOPICS["internals"], {})
         names = self._internals_names
-        if tuple(values) == names:  # the usual case: same terms, same order as step 0
-            row = (sim_ns, step, compute_ns, *values.values())
+        row = (sim_ns, step, compute_ns, *values)
+        if keys == names:  # the usual case: same terms, same order as step 0
             self._add(self._internals_id, log, pub, schema.pack(row))
-            if self.rerun is not None:
-                self.rerun.internals(log, names, row)
-            return
-        body = schema.encode(
-            {
-                "sim_time_ns": sim_ns,
-                "step": step,
-                "compute_ns": compute_ns,
-                **{n: float(values.get(n, math.nan)) for n in names},
-                "extra": {k: float(v) for k, v in values.items() if k not in names},
-            }
-        )
-        self._writer.add(self._internals_id, log, pub, body)
+        else:
+            terms = dict(zip(keys, values, strict=True))
+            body = schema.encode(
+                {
+                    "sim_time_ns": sim_ns,
+                    "step": step,
+                    "compute_ns": compute_ns,
+                    **{n: float(terms.get(n, math.nan)) for n in names},
+                    "extra": {k: float(v) for k, v in terms.items() if k not in names},
+                }
+            )
+            self._add(self._internals_id, log, pub, body)
         if self.rerun is not None:
-            self.rerun.internals(log, tuple(values), (sim_ns, step, compute_ns, *values.values()))
+            self.rerun.internals(log, keys, row)
 
     def bus_stats(self, sim_ns: int, stats: BusStats, *, recv_ns: int | None = None) -> None:
         """A bus statistics snapshot (``undecodable`` is the recorder's own count)."""
-        self._check()
+        if self._finished:
+            self._check()
         log, pub = self._times(sim_ns, recv_ns, None)
+        self._queue(self._encode_bus, (sim_ns, log, pub, stats))
+
+    def _encode_bus(self, sim_ns: int, log: int, pub: int, stats: BusStats) -> None:
         row = (sim_ns, *stats, self._undecodable)
-        self._writer.add(self._bus_id, log, pub, self._bus.pack(row))
+        self._add(self._bus_id, log, pub, self._bus.pack(row))
         if self.rerun is not None:
             self.rerun.bus_stats(log, row)
 
@@ -776,8 +844,14 @@ class Recorder:
         recv_ns: int | None = None,
     ) -> None:
         """A discrete event on ``/events``: a frame fault, a state change, an error."""
-        self._check()
-        log, pub = self._times(sim_ns, recv_ns, None)
+        if self._finished:
+            self._check()
+        log, _pub = self._times(sim_ns, recv_ns, None)
+        self._queue(self._encode_event, (sim_ns, log, level, source, kind, frame, text))
+
+    def _encode_event(
+        self, sim_ns: int, log: int, level: str, source: str, kind: str, frame: str, text: str
+    ) -> None:
         body = self._event.encode(
             {
                 "sim_time_ns": sim_ns,
@@ -788,7 +862,7 @@ class Recorder:
                 "text": text,
             }
         )
-        self._writer.add(self._event_id, log, pub, body)
+        self._add(self._event_id, log, log, body)
         if self.rerun is not None:
             self.rerun.event(sim_ns, log, f"[{source}] {text}", level)
 
@@ -800,6 +874,7 @@ class Recorder:
         """
         if self._finished:
             return
+        self._drain()
         self._writer.poll()
         if self.rerun is not None:
             self.rerun.poll()
@@ -841,6 +916,7 @@ class Recorder:
             return self.mcap_path
         problems: list[BaseException] = []
         try:
+            self._drain()
             if metrics is not None:
                 flat = {
                     k: _json(v) for k, v in metrics.items() if not isinstance(v, Mapping | list)
