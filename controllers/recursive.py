@@ -9,29 +9,47 @@ the next one, from the bottom up:
   ``a = ζ_N/I_BHA`` the BHA follows ``ω_ref`` with ``ė = −(a + K_D)e`` if
   ``α^N(t, L) = V_{N+1}(t) = ω_ref + (ω̇_ref − K_D(ω_DH − ω_ref) + d/I_BHA)/a``.
   (The paper writes ``a·α^N`` as the virtual input; same law.)  The disturbance part
-  ``d/I_BHA`` is eq 51.
+  ``d/I_BHA`` is eq 51.  *Departure:* the paper takes K_D > 0; we allow
+  ``K_D > −a`` and default to a slower rate λ = a + K_D (see Tuning), since a = 22 1/s
+  for the paper's collar asks for braking torques the 30 kN·m drive cannot give.
 * **Sections (eq 49).**  The downgoing invariant launched into section i reaches its
   bottom ``t_i`` later and is transmitted with ``a1`` while the junction adds
   ``a2·β^{i+1}``, so the section's virtual input is
   ``V_i(t) = (V_{i+1}(t + t_i) − a2·β^{i+1}(t + t_i, x_i))/a1``, down to
-  ``V_1(t)``: the ``α¹(t, 0)`` the top drive must launch.  It needs ω_DH at ``t + t_tot``
-  and the upgoing invariants at the junctions ``t + T_i`` ahead: the **predictors**
-  (:class:`~controllers.observer.LinearPredictor`), run from the reconstructed boundary
-  states.
+  ``V_1(t)``: the ``α¹(t, 0)`` the top drive must launch.  (Eq 49 as printed indexes
+  ``a2`` and β with the wrong section.)  It needs ω_DH at ``t + t_tot`` and the upgoing
+  invariants at the junctions ``t + T_i`` ahead: the **predictors**
+  (:class:`~controllers.observer.LinearPredictor`), run from the reconstructed
+  boundary states.
 * **Top drive (eq 50).**  ``α¹(t, 0) = 2ω_TD − β¹(t, 0)`` follows ``V_1`` when ω_TD
   follows ``ω* = (V_1 + β¹(t, 0))/2``; with the top-drive ODE
   ``I_TD ω̇_TD = u − τ_TD``, ``τ_TD = ζ₁(ω_TD − β¹(t,0))``, the law
   ``u = τ_TD + I_TD (ω̇* + K_0 (ω* − ω_TD))`` gives ``ė_TD = −K_0 e_TD``.  (Eq 50 as
   printed mixes ``ω_TD`` and ``V_1`` targets and the ``a_4^0`` terms; this is its
-  derivation.)  ``ω̇*`` is the non-strictly-proper term: it is taken from a first-order
-  low-pass of ω* (cut-off :attr:`RecursiveParams.cutoff_hz`), ``ω̇*_f = (ω* − ω*_f)/T``.
+  derivation.)
+* **The non-strictly-proper term ω̇*.**  It is not differentiated from measurements:
+  ``β¹(·, 0)`` is known one pipe transport time ahead from the model, and V_1 one step
+  ahead from the same predictors, so ``ω̇* = (ω*(t_{k+1}) − ω*(t_k))/h`` is computed from
+  predictions.  The low-pass the paper asks for is a **zero-phase** binomial window over
+  the predicted upgoing waves (cut-off :attr:`RecursiveParams.cutoff_hz`): it removes the
+  band near the Nyquist frequency that the 10-ms model cannot represent (where the law
+  would otherwise chatter at 28-39 Hz), without the lag of a causal filter — a lag turns
+  the junction's cancellation of ``a2·β`` into an amplification (collar loop gain
+  ``a2·|1 − F|`` > 1 near 7 Hz with a 5 Hz second-order filter; ``|1 − F| ≤ 1`` for a real
+  window), and a lagging top drive reflects the upgoing waves the law relies on it to
+  absorb (pipe loop gain 1.745·|R_top| > 1 above ≈4 Hz with a first-order filter of ω*).
+  The measured-minus-model β at the top (state feedback) enters through a first-order
+  low-pass at the same cut-off.
 * **Disturbance (eqs 51-53).**  d enters linearly (BHA target and predictors), so the
-  part of ``V_1`` due to d̂ is ``g_d·d̂`` with a constant ``g_d`` computed from the
-  predictor weights; :meth:`Recursive._disturbance_torque` returns
-  ``I_TD(ẏ_d + K_0 y)`` for it (its own low-pass), the switching mode of
-  :class:`~controllers.base.Controller` adds it in mode 2.  The string's viscous
-  damping is a known part of d (eq 10 with the model's ``k_t``), taken as
-  ``k_t·I_string·ω_ref(t + t_tot)`` and always included.
+  part of ``V_1`` due to d̂ is ``g_d·d̂`` at ``t_k`` and ``g_d'·d̂`` at ``t_{k+1}`` with
+  constants from the predictor weights; :meth:`Recursive._disturbance_torque` returns it
+  through the same top-drive law and the switching mode of
+  :class:`~controllers.base.Controller` adds it in mode 2.  The string's viscous damping
+  is a known part of d (eq 10 with the model's ``k_t``): ``k_t·I_string·ω_ref(t + t_tot)``,
+  always included.  *Departure:* a slow integral correction of d from the BHA's
+  tracking error (rate :attr:`RecursiveParams.integral_rate_per_s`), because with
+  λ = a + K_D a d̂ error δd leaves ``e = −δd/(I_BHA λ)`` (2.2 rpm in paper-b from the
+  1.6 % between the torque-and-drag d̂ and the plant's cells).
 
 Measurements
 ------------
@@ -39,27 +57,28 @@ Measurements
   surface measurements, ``α¹ = ω_TD + τ_TD/ζ₁``, ``β¹ = ω_TD − τ_TD/ζ₁``; the junction
   states reconstructed from both ends (:func:`~controllers.observer.reconstruct_from_bottom`).
 * ``output_feedback: true``: ω_TD and the motor torque only, through
-  :class:`~controllers.observer.BoundaryObserver` (delayed by ``t_tot`` plus sampling and
-  filter); the predictors then reach over ``2·t_tot``; β¹(t, 0) at the top comes from the
-  prediction.
+  :class:`~controllers.observer.BoundaryObserver` (delayed by ``t_tot`` plus two samples
+  and its filter's delay, a whole number of steps d_f).  The observer's histories are
+  taken as the truth d_f steps earlier, so the predictors reach over ≈ 2·t_tot and the
+  last d_f + 1 top inputs are ``2·ω_TD − β¹_model(·, 0)``: the measured speed with the
+  model's upgoing wave.  β¹(t, 0) at the top comes from the prediction.
 
 Tuning (defaults; formula and source)
 -------------------------------------
-* ``k_d_per_s``: the BHA error rate is ``a + K_D`` with ``a = ζ_N/I_BHA`` (22 1/s for the
-  paper's collar).  K_D adds stiffness against a mismatched d: the steady error is
-  ``δd/(ζ_N + I_BHA·K_D)``.  Default ``K_D = a/2`` keeps the closed-loop rate within
-  1.5 a, the rate the model already has, so the predictor's model errors are not
-  amplified (Smith-predictor rule: feedback bandwidth below the model's own).
+* ``k_d_per_s``: ``K_D = λ − a`` with λ = 1.5·ζ₁/(I_BHA + I_N)
+  (:func:`default_bha_rate_per_s`; 2.45 1/s for the paper's strings): the rate at which
+  the pipe's impedance moves the lower inertia, scaled from a sweep on paper-b/c.
 * ``k_0_per_s``: the top drive follows ω* at rate K_0; default ``1/(5h)`` = 20 1/s for
-  h = 10 ms (well inside the discrete stability limit ``K_0·h < 1``, and a top-drive lag
-  of 50 ms, small against the 10 s reference ramps).
-* ``cutoff_hz``: derivative filter of ω*, 5 Hz by default: above the string's first
-  torsional modes (< 1 Hz for the paper's strings), below the 50 Hz Nyquist frequency,
-  and a filter lag (32 ms) below the top-drive lag 1/K_0 — the paper ([59], §V-C) asks only
-  that the filter be "well-tuned".
-* ``observer_cutoff_hz`` (output feedback): the low-pass on ω_TD and the pipe torque
-  estimated from ω̇_TD (eq 58).  The noise on the torque estimate is ``I_TD·σ_ω/h``
-  before filtering; default 5 Hz.
+  h = 10 ms (inside the discrete stability limit ``K_0·h < 1``; a 50 ms lag, small
+  against the 10 s reference ramps).
+* ``cutoff_hz``: the zero-phase smoothing, 10 Hz (a 7-tap window at h = 10 ms): above
+  the string's first torsional modes (< 1 Hz) and the band where the sampled model is
+  accurate, below where it is not (≳ 20 Hz); the paper ([59], §V-C) asks only that the
+  filter be "well-tuned".
+* ``observer_cutoff_hz`` (output feedback): the observer's low-pass on ω_TD and the
+  pipe torque estimated from ω̇_TD (eq 58), 5 Hz.  The torque estimate amplifies the
+  speed noise by ``I_TD/(ζ₁·h)`` ≈ 580 before filtering.
+* ``integral_rate_per_s``: 0.5 1/s, five times slower than λ.
 """
 
 from __future__ import annotations
@@ -98,11 +117,13 @@ class RecursiveParams(ControllerParams):
     Parameters
     ----------
     k_d_per_s : float or None
-        BHA feedback gain K_D, 1/s; ``None``: half the BHA rate ζ_N/I_BHA.
+        BHA feedback gain K_D, 1/s (> −ζ_N/I_BHA); ``None``: the BHA rate of
+        :func:`default_bha_rate_per_s` minus ζ_N/I_BHA.
     k_0_per_s : float or None
         Top-drive gain K_0, 1/s; ``None``: 1/(5 h).
     cutoff_hz : float
-        Cut-off of the low-pass that gives the derivative of the top-drive target, Hz.
+        −3 dB point of the zero-phase smoothing of the predicted upgoing waves (and of
+        the first-order low-pass on the measured-minus-model β at the top), Hz.
     output_feedback : bool
         Use the boundary-state observer on ω_TD and the motor torque instead of the
         truth frame and the pipe torque.
