@@ -20,6 +20,7 @@ from bench.errors import BenchError
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("bench.simulate_cmd", "closed loop in one process, no bus"),
     "perf": ("bench.perf_cmd", "benchmarks (real-time factors, compute times, bus load)"),
+    "compare": ("bench.compare_cmd", "every controller on every scenario: metrics table, figures"),
     "doctor": ("bench.doctor_cmd", "which CAN bus auto picks and why, vcan set-up, versions"),
 }
 

@@ -17,6 +17,7 @@ from bench.output import format_metrics_table, write_json
 #: name -> "module:function"
 BENCHMARKS: dict[str, str] = {
     "plant": "bench.perf_plant:run",
+    "controllers": "bench.perf_controllers:run",
     "can-lockstep": "bench.perf_can:lockstep_rows",
     "can-load": "bench.perf_can:bus_load_rows",
     "recording": "bench.perf_recording:run",

@@ -22,11 +22,25 @@ the torque measurement anyway), inertia feedforward ``I_TD·dω*/dt`` and a PI,
 
 Why not the VFD's own PI (k_p = 10000): fed ``ω_sp − k·τ/ζ`` it presents the impedance
 ``(I_TD s + C(s))/(1 + k·C(s)/ζ)``, which keeps a residual inertia ``I_TD·ζ/(k·k_p)``
-(~145 kg·m² here) that reflects 20-40 % of a torsional pulse at k = 1 (measured, see
-tests/controllers/test_ztorque_reflection.py); with the torque compensation the loop
-follows ω* exactly in continuous time, so the realised impedance is ``ζ/k`` up to the
-sampling.  ``ω_bw`` only sets how fast errors of the realisation decay (default 50 rad/s,
-ω_bw·T = 0.5 for the 10 ms period); ``k_i = I_TD·ω_bw²/10`` removes torque-measurement bias.
+(~145 kg·m² here) that reflects 20-40 % of a 1-2 s torsional pulse at k = 1; with the
+torque compensation the loop follows ω* exactly in continuous time, so the realised
+impedance is ``ζ/k`` up to the sampling.  ``ω_bw`` (default 50 rad/s, ω_bw·T = 0.5 at
+10 ms) sets how fast realisation errors decay; ``k_i = I_TD·ω_bw²/10`` removes bias.
+
+Absorption band (why the default is not broadband).  Hiding a 2900 kg·m² top drive
+behind a 10 ms sample-and-hold is not passive at high frequency: measured from the plant,
+the broadband realisation (``absorption_hz = 0``) reflects 12-40 Hz waves with |R| up to
+2, and in scenario A (damping 0.05/s, about 2.7 % amplitude per round trip) a ~20 Hz
+mode grows from rounding noise to the torque limit within a minute.  With a first-order
+low-pass of corner f_a on the β deviation the drive matches ``ζ/k`` below f_a, turns
+into the plain top-drive inertia (R → −1) above it, and is passive in continuous time
+(``Z = ζ(1 + 2s/ω_a)`` at k = 1); the sampling then costs an excess |R| − 1 growing
+roughly like 4 %/Hz of f_a.  In A, f_a = 1 Hz decays, 2 Hz grows ×3 per 50 s, 3 Hz
+saturates in 400 s, 5 Hz in 150 s; default 1 Hz, so the first torsional modes (0.15-0.26
+Hz in A-C) are absorbed with |R| ≈ f/f_a (0.15-0.26), and high modes are reflected
+with |R| ≲ 1.04, which the string's damping outweighs over a round trip.  With
+``absorption_hz = 0`` the reflection coefficient measured from the plant is within 0.02
+of ``−(1−k)/(1+k)`` for a 1.5 s pulse (tests/controllers/test_ztorque_reflection.py).
 
 The slow first-order high-pass ``HP`` (cut-off a tenth of the first torsional frequency,
 computed from the scenario) keeps a steady torque error — friction the plan does not
@@ -76,6 +90,9 @@ class ZTorqueParams(ControllerParams):
     highpass_hz : float or None
         Cut-off of the high-pass on the torque deviation, Hz; ``None``: a tenth of the
         first torsional frequency; 0: no high-pass.
+    absorption_hz : float
+        Corner of the absorption band (low-pass on the β deviation), Hz; 0: broadband
+        (exact matching, but not passive at high frequency: see the module docstring).
     """
 
     impedance_gain: float = 1.0

@@ -1,0 +1,59 @@
+"""Shared pieces of the controller tests: contexts, strings, cached closed-loop runs."""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+from bench.config import load_scenario
+from bench.metrics import compute_metrics
+from bench.simulate import RunResult, build_context, simulate
+from controllers.base import ControlContext
+from controllers.reference import ReferenceSchedule, ReferenceStep
+from plant_emulator.params import Section, StringParams
+
+RPM = 60.0 / (2.0 * math.pi)
+PIPE = {
+    "area_m2": 0.005,
+    "polar_moment_m4": 2.28e-5,
+    "shear_modulus_pa": 6.1e10,
+    "density_kg_m3": 7850,
+}
+COLLAR = {
+    "area_m2": 0.0229,
+    "polar_moment_m4": 1.49e-4,
+    "shear_modulus_pa": 6.7e10,
+    "density_kg_m3": 7850,
+}
+
+
+def single_section(length_m: float, damping_per_s: float = 0.0) -> StringParams:
+    """One lossless (by default) pipe section with the paper's inertias."""
+    return StringParams((Section(length_m, **PIPE),), 2900.0, 152.9, damping_per_s)
+
+
+def paper_reference() -> ReferenceSchedule:
+    """0 → 120 rpm at 20 s, → 60 rpm at 60 s, 10 s mollifier ramps (eq. 66)."""
+    return ReferenceSchedule(
+        [ReferenceStep(20.0, 120.0 / RPM, 10.0), ReferenceStep(60.0, 60.0 / RPM, 10.0)]
+    )
+
+
+def scenario_context(name: str = "paper-b") -> ControlContext:
+    """The control context of a built-in scenario."""
+    return build_context(load_scenario(name))
+
+
+@functools.cache
+def closed_loop(
+    scenario: str, controller: str, params: tuple[tuple[str, Any], ...] = ()
+) -> tuple[RunResult, dict[str, Any]]:
+    """Run (once per session) a scenario with a controller and parameters."""
+    inner = ", ".join(
+        f"{k}: {str(v).lower() if isinstance(v, bool) else v}"
+        for k, v in (("name", controller), *params)
+    )
+    sc = load_scenario(scenario, [f"controller={{{inner}}}"])
+    result = simulate(sc)
+    return result, compute_metrics(result, sc.reference)

@@ -1,0 +1,82 @@
+"""Scenarios B and C (side-force friction): the switching-mode disturbance rejection.
+
+With it, ``ztorque_ff`` and ``mid`` reach both plateaus with no stick-slip event after the
+initial release; without it, or with the stiff PI, the metrics are measurably worse.  C
+runs with the adjustments of :data:`bench.compare.DR_TUNING` (the paper low-pass filters
+the control input in C); there the first plateau's residual oscillation stays above 5 rpm
+(see :func:`test_c_residual_below_5_rpm`).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.compare import DR_TUNING
+from tests.controllers.helpers import closed_loop
+
+TRACKERS = ("ztorque_ff", "mid")
+
+
+def dr_params(scenario: str, name: str) -> tuple:
+    table = DR_TUNING.get(scenario, {})
+    extra = {"disturbance_rejection": True, **table.get("*", {}), **table.get(name, {})}
+    return tuple(sorted(extra.items()))
+
+
+def summary(metrics) -> str:
+    windows = [round(w["residual_osc_rpm"], 2) for w in metrics["windows"]]
+    return (
+        f"events={metrics['stick_slip_events']} residual/window={windows} "
+        f"rmse={metrics['rmse_rpm']:.1f} rpm peak={metrics['peak_torque_nm']:.0f} N·m"
+    )
+
+
+@pytest.mark.parametrize("scenario", ["paper-b", "paper-c"])
+@pytest.mark.parametrize("name", TRACKERS)
+def test_no_stick_slip_after_the_initial_release(scenario, name):
+    _, metrics = closed_loop(scenario, name, dr_params(scenario, name))
+    assert metrics["stick_slip_events"] == 0, summary(metrics)
+    assert metrics["peak_torque_nm"] <= 30000.0
+
+
+@pytest.mark.parametrize("name", TRACKERS)
+def test_b_residual_below_5_rpm_on_both_plateaus(name):
+    _, metrics = closed_loop("paper-b", name, dr_params("paper-b", name))
+    for window in metrics["windows"]:
+        assert window["residual_osc_rpm"] < 5.0, summary(metrics)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="C, first plateau (50-60 s): ztorque_ff 6.8 rpm, mid 7.4 rpm peak-to-peak "
+    "(second plateau 2.5 / 2.4 rpm): the release surge (BHA to ~230 rpm) leaves a slow "
+    "settling tail and high modes (1-7 Hz) the plant barely damps (0.05/s); the 30 kN·m "
+    "limit, 5 kN·m above C's 25 kN·m break-away, keeps the drive from absorbing faster",
+)
+@pytest.mark.parametrize("name", TRACKERS)
+def test_c_residual_below_5_rpm(name):
+    _, metrics = closed_loop("paper-c", name, dr_params("paper-c", name))
+    for window in metrics["windows"]:
+        assert window["residual_osc_rpm"] < 5.0, summary(metrics)
+
+
+def worse(candidate, reference) -> bool:
+    """More stick-slip, or twice the worst residual, or 1.5x the tracking error."""
+    return (
+        candidate["stick_slip_events"] > reference["stick_slip_events"]
+        or candidate["residual_osc_rpm"] >= 2.0 * reference["residual_osc_rpm"]
+        or candidate["rmse_rpm"] >= 1.5 * reference["rmse_rpm"]
+    )
+
+
+@pytest.mark.parametrize("scenario", ["paper-b", "paper-c"])
+@pytest.mark.parametrize("name", TRACKERS)
+def test_without_rejection_or_with_the_stiff_pi_it_is_worse(scenario, name):
+    _, with_dr = closed_loop(scenario, name, dr_params(scenario, name))
+    rivals = {
+        f"{name} without DR": closed_loop(scenario, name)[1],
+        "stiff_pi": closed_loop(scenario, "stiff_pi")[1],
+        "stiff_pi + DR": closed_loop(scenario, "stiff_pi", dr_params(scenario, "stiff_pi"))[1],
+    }
+    for label, metrics in rivals.items():
+        assert worse(metrics, with_dr), f"{label}: {summary(metrics)} vs {summary(with_dr)}"
