@@ -5,9 +5,10 @@ feedforward ``u_ff = A(s)·ω_ref`` (the same N-section plan as ``ztorque_ff``):
 
     u(t) = u_ff(t) − [α0·e + α1·ė + α2·ë](t − t_tot) .
 
-Gains: :func:`controllers.mid_design.design_mid` (a root of multiplicity four at s0,
-from the four conditions on the closed-loop quasi-polynomial; see that module for the
-derivation, the one-section closed form and the dominance check), unless given.
+Gains: :func:`controllers.mid_design.design_mid` unless given — the quadruple root of
+Proposition 1 for one section; for pipe + collar, where the four conditions give an
+unstable neutral part, α2 chosen for the most stable neutral part and a triple root at s0
+(see that module for the derivation, the closed form and the root checks).
 
 Realisation.  The law needs ω_DH one transport time back, so the derivatives can be
 taken with a **centred** (zero-phase) local cubic least-squares fit (Savitzky-Golay)
@@ -18,6 +19,10 @@ dynamics (|s0|·W ≪ 1) are untouched while the derivatives of the sampled sign
 bounded.  ω_DH comes from a :class:`~controllers.downhole.DownholeSpeedSource`: the truth
 frame (state feedback, ``needs`` TRUTH) or, with ``output_feedback``, the observer of
 ``controllers/observer.py``; an observer's own delay is taken off the buffer look-back.
+``feedback_lowpass_hz`` (default off) low-passes the feedback torque: the paper does so in
+scenario C, where the release surge drives the derivative terms into the torque limit.
+The law has no integral action, so a wrong d̂ leaves a speed offset ``Δd/α0``: in state
+feedback d̂ defaults to the truth frame's (see :attr:`MID.default_source`).
 """
 
 from __future__ import annotations
@@ -55,6 +60,11 @@ class MIDParams(ControllerParams):
         estimated from ω̇_TD (controllers/observer.py), Hz.
     noise_rad_s : float
         Output feedback: standard deviation of seeded Gaussian noise on ω_TD, rad/s.
+    feedback_lowpass_hz : float
+        Corner of a first-order low-pass on the feedback torque, Hz (0: none).
+    design : str
+        ``"auto"``, ``"quadruple"`` or ``"constrained"``
+        (:func:`controllers.mid_design.design_mid`).
     """
 
     output_feedback: bool = False
@@ -67,9 +77,12 @@ class MIDParams(ControllerParams):
     feedback_lowpass_hz: float = 0.0
     observer_cutoff_hz: float = 5.0
     noise_rad_s: float = 0.0
+    design: str = "auto"
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.design not in ("auto", "quadruple", "constrained"):
+            raise ConfigError(f"design={self.design!r}; valid: auto, quadruple, constrained")
         if not (math.isfinite(self.noise_rad_s) and self.noise_rad_s >= 0):
             raise ConfigError(f"noise_rad_s must be >= 0, got {self.noise_rad_s!r}")
         if not (math.isfinite(self.observer_cutoff_hz) and self.observer_cutoff_hz > 0):
@@ -98,7 +111,7 @@ class MID(Controller):
     def __init__(self, params: MIDParams, context: ControlContext) -> None:
         super().__init__(params, context)
         string = context.string
-        designed = design_mid(string)
+        designed = design_mid(string, params.design)
         self.gains = MIDGains(
             designed.alpha0_nms if params.alpha0_nms is None else params.alpha0_nms,
             designed.alpha1_kgm2 if params.alpha1_kgm2 is None else params.alpha1_kgm2,

@@ -22,10 +22,24 @@ the quadratic in ``Z = t·s0``
     4Z² + (12 + 4tζΣ)Z + 6 + 6tζΣ + 4t²ζ²/(I_TD I_BHA) = 0,   Σ = 1/I_TD + 1/I_BHA,
 
 (the corrected eq. 44), with ``ρ = 6 + 4Z + 2tζΣ``; s0 = Z1/t for the right root Z1 is
-dominant when ``2√3 < ρ < 4`` (Proposition 1).  For several sections the same four
-conditions are solved numerically (the paper assumes Proposition 1 extends), and
-dominance is checked numerically: no root of L to the right of s0
-(:func:`count_roots_right_of`, the argument principle on a rectangle).
+dominant when ``2√3 < ρ < 4`` (Proposition 1).  With the paper's inertias and pipe that
+holds up to ~900 m of pipe (600 m: ρ = 3.71); a 1500 m pipe gives ρ = 4.80: the quadruple
+root still exists and the loop is stable, but a neutral root chain lies to its right.
+
+Several sections (the paper: "we solve the problem numerically, assuming Proposition 1
+extends").  The same four conditions still have a real solution, but for pipe + collar it
+does not stabilise: the neutral (difference) part of L, the ``s²`` coefficients
+``a_S·e^{−2 Σ_{i∈S} t_i s}`` over sets S of sections, is a multi-affine polynomial in
+``z_i = e^{−2 t_i s}`` whose root chains stay in the left half-plane only for
+``0 < α2 ≲ 130`` N·m·s³/rad here (exact condition for two sections in
+:func:`difference_abscissa`), while the four conditions ask α2 ≈ 755-800: chains at
+Re s ≈ +1.0 to +1.9 1/s (scenarios C, A), i.e. an unstable loop, confirmed by counting
+roots (argument principle) and in simulation.  :func:`design_constrained` is the
+numerical extension used instead ("auto"): α2 minimises the difference operator's
+abscissa (≈ 113, chains at −0.30/−0.20/−0.13 1/s in A/B/C), and α0, α1 place a **triple**
+real root s0 (three conditions): −0.61, −0.53, −0.46 1/s in A, B, C.  It is stable (no
+root right of half the chain abscissa) but s0 is not dominant: the high-frequency chain
+sits to its right, damped further in practice by the derivative filter.
 """
 
 from __future__ import annotations

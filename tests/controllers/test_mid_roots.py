@@ -113,3 +113,14 @@ def test_constrained_design_is_stable_with_a_triple_root(scenario):
     assert neutral < -0.1
     # no root with Re s >= neutral/2 in a tall box: stable, with margin
     assert count_roots_right_of(loop, neutral / 2, 30.0, 600.0) == 0
+
+
+def test_in_closed_loop_the_quadruple_design_saturates_and_the_constrained_one_tracks():
+    from tests.controllers.helpers import closed_loop as run
+
+    _, quadruple = run("paper-a", "mid", (("design", "quadruple"),))
+    _, constrained = run("paper-a", "mid")
+    assert quadruple["peak_torque_nm"] == pytest.approx(30000.0)  # bang-bang, growing
+    assert quadruple["residual_osc_rpm"] > 5.0
+    assert constrained["residual_osc_rpm"] < 0.05
+    assert constrained["peak_torque_nm"] < 8000.0
