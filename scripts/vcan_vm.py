@@ -622,8 +622,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     pytest_args = args.pytest_args
     if not pytest_args:  # an explicit selection after -- is the user's to make
-        pytest_args = vcan_test_files(python)
-        say(f"tests marked vcan are in: {' '.join(pytest_args) or '(host collection failed)'}")
+        files = vcan_test_files(python)
+        say(f"tests marked vcan are in: {' '.join(files) or '(host collection failed)'}")
+        pytest_args = files
+        # Loading hypothesis's pytest plugin costs ~17 s under emulation (1 s natively):
+        # leave it out when no vcan test file uses hypothesis.
+        if files and not any("hypothesis" in (REPO / f).read_text() for f in files):
+            pytest_args = ["-p", "no:hypothesispytest", *files]
     deadline = time.monotonic() + args.timeout
     for attempt in (1, 2):
         run_dir = Path(tempfile.mkdtemp(prefix="run-", dir=cache))
