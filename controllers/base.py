@@ -178,11 +178,14 @@ class Controller(ABC):
     Switching-mode disturbance rejection (paper §III-C and §VI), done here once for every
     law when ``disturbance_rejection`` is on:
 
-    * **wait** until the law would start to turn the string: the reference, looked ahead
-      by the law's :attr:`preview_s`, leaves zero;
+    * **wait** until the reference, looked ahead by the law's :attr:`preview_s`, exceeds
+      the release speed: below the static band ω_c no cell can slide, so breaking loose
+      earlier would only let the string stick again while the law tracks a slower speed;
     * **mode 1, break**: command a large constant torque (``break_torque_nm``) until the
-      BHA is released, i.e. the downhole speed exceeds ``release_speed_rad_s`` (above the
-      static band ω_c every cell slides, so the friction is kinetic and constant);
+      BHA is released, i.e. the downhole speed exceeds ``release_speed_rad_s`` (the BHA
+      lets go last; above the static band ω_c the friction is kinetic and constant).
+      ``break_mode: speed`` caps the same torque with a stiff speed loop at the planned
+      speed, so the top drive does not race ahead (to ~200 rpm in scenario C) meanwhile;
     * **mode 2, cancel**: the law again, plus :meth:`_disturbance_torque` of the estimate
       d̂ — by default d̂ itself, added to the command (superposition: the constant
       disturbance's steady state is a constant torque profile, held by a constant motor
