@@ -19,6 +19,7 @@ from bench.errors import BenchError
 #: subcommand -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("bench.simulate_cmd", "closed loop in one process, no bus"),
+    "run": ("bench.run_cmd", "HIL session: plant and controller processes on the bus, recorded"),
     "perf": ("bench.perf_cmd", "benchmarks (real-time factors, compute times, bus load)"),
     "compare": ("bench.compare_cmd", "every controller on every scenario: metrics table, figures"),
     "doctor": ("bench.doctor_cmd", "which CAN bus auto picks and why, vcan set-up, versions"),

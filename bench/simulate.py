@@ -147,10 +147,15 @@ def simulate(
     progress: Progress | None = None,
     progress_every: int = 50,
     observer: Observer | None = None,
+    *,
+    wire: bool = False,
 ) -> RunResult:
     """Run the scenario's closed loop for ``duration_s`` (default: the scenario's).
 
     ``observer``, when given, is called with each step's :class:`StepSample`.
+    ``wire=True`` passes every measurement and command through the CAN frames' encoding
+    (:class:`WireLoop`), so the loop is the one a lockstep bus run closes, to float
+    precision; the default is the ideal loop.
 
     A ``KeyboardInterrupt`` stops the loop; the steps done so far are returned with
     ``completed=False`` (so the caller can still write them).
@@ -161,6 +166,7 @@ def simulate(
     duration = scenario.duration_s if duration_s is None else duration_s
     steps = max(1, round(duration / period))
     truth = bool(ctrl.requires & (TRUTH - controllers.SURFACE))
+    wire_loop = WireLoop(truth) if wire else None
     cols = np.full((8, steps), np.nan)
     compute = np.zeros(steps, dtype=np.int64)
     internals: dict[str, np.ndarray] = {}
@@ -170,10 +176,12 @@ def simulate(
     try:
         for k in range(steps):
             t = k * period
-            meas = measurement_from(out, truth)
+            meas = measurement_from(out, truth) if wire_loop is None else wire_loop.measure(out)
             t0 = time.perf_counter_ns()
             u = ctrl.step(meas, t)
             compute[k] = time.perf_counter_ns() - t0
+            if wire_loop is not None:
+                u = wire_loop.command(u)
             terms = ctrl.internals()
             for name, value in terms.items():
                 if name not in internals:
@@ -215,3 +223,58 @@ def simulate(
         internals={name: v[:n] for name, v in internals.items()},
         completed=completed,
     )
+
+
+class WireLoop:
+    """What the CAN frames do to the closed loop's values (``simulate(..., wire=True)``).
+
+    A lockstep bus run differs from the ideal loop only by the frames' encoding: the
+    plant clamps PLANT_MEAS and PLANT_TRUTH to their ranges and the wire rounds them
+    (speed 0.001 rad/s, torques 0.1 N·m, ω_DH 0.0001 rad/s, d 0.01 N·m); the controller
+    node clamps its torque to TORQUE_CMD's range and the wire rounds it to 0.1 N·m.  This
+    does the same through :meth:`drivers.codec.Codec.wire_values`, so the two loops
+    match to float precision (with the link's impairments off).
+
+    Parameters
+    ----------
+    truth : bool
+        Whether the controller gets the PLANT_TRUTH frame (simulation-only laws).
+    """
+
+    def __init__(self, truth: bool) -> None:
+        from drivers.codec import Codec
+
+        self.codec = Codec()
+        self.truth = truth
+        spec = self.codec.spec("TORQUE_CMD").signals["torque"]
+        self._torque_range = (spec.minimum, spec.maximum)
+
+    def measure(self, out: PlantOutput) -> Measurement:
+        """The measurement as the controller node decodes it from the frames of a step."""
+        codec = self.codec
+        meas, _ = codec.clamp(
+            "PLANT_MEAS",
+            {"omega_td": out.omega_td_rad_s, "tau_td": out.tau_td_nm,
+             "tau_motor": out.tau_motor_nm, "seq": 0, "running": 1, "watchdog_tripped": 0,
+             "clamped": 0, "cmd_fault": 0},
+        )  # fmt: skip
+        m = codec.wire_values("PLANT_MEAS", meas)
+        if not self.truth:
+            return Measurement(m["omega_td"], m["tau_td"], m["tau_motor"])
+        truth, _ = codec.clamp(
+            "PLANT_TRUTH",
+            {"omega_dh": out.omega_dh_rad_s, "disturbance": out.disturbance_nm,
+             "stuck_fraction": out.stuck_fraction, "seq": 0},
+        )  # fmt: skip
+        tv = codec.wire_values("PLANT_TRUTH", truth)
+        return Measurement(
+            m["omega_td"], m["tau_td"], m["tau_motor"], tv["omega_dh"], tv["disturbance"]
+        )
+
+    def command(self, torque_nm: float) -> float:
+        """The torque the plant applies for a command of ``torque_nm`` (N·m)."""
+        lo, hi = self._torque_range
+        if math.isfinite(torque_nm):
+            torque_nm = min(max(torque_nm, lo), hi)
+        values = {"torque": torque_nm, "seq_echo": 0, "mode": 1, "alive": 0}
+        return float(self.codec.wire_values("TORQUE_CMD", values)["torque"])
