@@ -71,10 +71,14 @@ Tuning (defaults; formula and source)
 * ``k_0_per_s``: the top drive follows ω* at rate K_0; default ``1/(5h)`` = 20 1/s for
   h = 10 ms (inside the discrete stability limit ``K_0·h < 1``; a 50 ms lag, small
   against the 10 s reference ramps).
-* ``cutoff_hz``: the zero-phase smoothing, 10 Hz (a 7-tap window at h = 10 ms): above
-  the string's first torsional modes (< 1 Hz) and the band where the sampled model is
-  accurate, below where it is not (≳ 20 Hz); the paper ([59], §V-C) asks only that the
-  filter be "well-tuned".
+* ``cutoff_hz``: the zero-phase smoothing, 5 Hz (a 29-tap window at h = 10 ms): above
+  the string's first torsional modes (< 1 Hz), and low enough that a model error on the
+  wave speed does not turn the law's absorption and junction compensation into
+  amplification: with the pipe's G off by ±5 % (transport time ±12 ms) paper-a still
+  tracks at 5 Hz, while at 7.5 or 10 Hz it rings (residual 7-11 rpm); ±10 % fails at any
+  cut-off tried.  Its future half reaches a few samples past the collar's exact
+  look-ahead (those use the held top input); at 2 Hz it reaches far past and the law
+  goes unstable.  The paper ([59], §V-C) asks only that the filter be "well-tuned".
 * ``observer_cutoff_hz`` (output feedback): the observer's low-pass on ω_TD and the
   pipe torque estimated from ω̇_TD (eq 58), 5 Hz.  The torque estimate amplifies the
   speed noise by ``I_TD/(ζ₁·h)`` ≈ 580 before filtering.
@@ -138,7 +142,7 @@ class RecursiveParams(ControllerParams):
 
     k_d_per_s: float | None = None
     k_0_per_s: float | None = None
-    cutoff_hz: float = 10.0
+    cutoff_hz: float = 5.0
     output_feedback: bool = False
     observer_cutoff_hz: float = 5.0
     noise_rad_s: float = 0.0
@@ -247,10 +251,6 @@ class Recursive(Controller):
                 outputs.append(PredictorOutput("up", section, centre + j))
         self._rows_per_beta = 2 * half + 2
         self.predictor = LinearPredictor(m, outputs, lead, speed_steps)
-        # sensitivity of V_1 to d (per N·m) at t_k and t_{k+1}: the part due to d̂
-        d_w = self.predictor.d_weights
-        self._g_d = self._chain(float(d_w[0]), self._smoothed(d_w, 0), 0.0, 0.0, 1.0)
-        self._g_d_next = self._chain(float(d_w[1]), self._smoothed(d_w, 1), 0.0, 0.0, 1.0)
         self._err_gain = 1.0 - math.exp(-2.0 * math.pi * params.cutoff_hz * h)
         self._err_f = 0.0  # low-passed measured-minus-model β at the top, rad/s
         self._u_d = 0.0  # mode-2 disturbance torque of this step, N·m
@@ -308,6 +308,46 @@ class Recursive(Controller):
         e = omega - self.context.reference.value(t_est)
         corr = self._d_corr_nm - self._d_corr_gain * e * self.model.period_s
         self._d_corr_nm = min(max(corr, -self._d_corr_max_nm), self._d_corr_max_nm)
+
+    def _law(
+        self,
+        pred: np.ndarray,
+        refs: tuple[float, float, float, float],
+        d_nm: float,
+        w_td: float,
+        meas: Measurement,
+    ) -> tuple[float, dict[str, float]]:
+        """The command for predictions ``pred`` and disturbance ``d_nm`` (pure)."""
+        m = self.model
+        h = m.period_s
+        z1 = m.zeta_nms[0]
+        w_ref, dw_ref, w_ref_next, dw_ref_next = refs
+        # the upgoing waves, predicted around the times they are needed and smoothed
+        # with zero phase: the law leaves alone the band the 10-ms model cannot
+        # represent (the top drive reflects it there, as a stiff drive does) without
+        # the lag that would turn the junction compensation into an amplification
+        now = self._smoothed(pred, 0)
+        nxt = self._smoothed(pred, 1)
+        v1 = self._chain(float(pred[0]), now[:-1], w_ref, dw_ref, d_nm)
+        v1_next = self._chain(float(pred[1]), nxt[:-1], w_ref_next, dw_ref_next, d_nm)
+        beta_s, beta_s_next = now[-1], nxt[-1]
+        if self.observer is None:
+            tau_top = meas.tau_td_nm  # measured
+        else:
+            tau_top = z1 * (w_td - beta_s)  # no measured β: the model's
+        # α¹(0) = 2ω_TD − β¹(0) follows V_1 when ω_TD follows x; ẋ (the V̇ term) from
+        # the smoothed predictions one step ahead
+        x = 0.5 * (v1 + beta_s + self._err_f)
+        dx = 0.5 * ((v1_next - v1) + (beta_s_next - beta_s)) / h
+        i_td = m.top_drive_inertia_kgm2
+        u = tau_top + i_td * (dx + self.k_0_per_s * (x - w_td))
+        terms = {
+            "v1_rad_s": v1,
+            "beta_model_rad_s": beta_s,
+            "target_omega_td_rad_s": x,
+            "pipe_torque_nm": tau_top,
+        }
+        return u, terms
 
     def _smoothed(self, values: np.ndarray, lead_step: int) -> list[float]:
         """Smoothed β of every junction and the top (last) at t_k (0) or t_{k+1} (1)."""
@@ -370,51 +410,29 @@ class Recursive(Controller):
             pred = self.predictor.predict(self._hist, e, d_visc, speeds)
         else:
             pred = np.zeros(len(self.predictor.outputs))
-        # the upgoing waves, predicted around the times they are needed and smoothed
-        # with zero phase: the law leaves alone the band the 10-ms model cannot
-        # represent (the top drive reflects it there, as a stiff drive does) without
-        # the lag that would turn the junction compensation into an amplification
-        now = self._smoothed(pred, 0)
-        nxt = self._smoothed(pred, 1)
-        omega_pred = float(pred[0])
-        v1 = self._chain(omega_pred, now[:-1], w_ref, dw_ref, d_visc)
-        v1_next = self._chain(float(pred[1]), nxt[:-1], w_ref_next, dw_ref_next, d_visc)
-        beta_s, beta_s_next = now[-1], nxt[-1]
-        beta_raw = float(pred[self._beta_block(n - 1)][self._half])
+        d_hat = self.disturbance_estimate_nm
+        full = pred + self.predictor.d_weights * d_hat if d_hat != 0.0 else pred
+        beta_raw = float(full[self._beta_block(n - 1)][self._half])
         if self.observer is None:
             beta_meas = w_td - meas.tau_td_nm / z1
-            tau_top = meas.tau_td_nm
             # the model's error on β at the top, measured, low-passed (first order)
             self._err_f += self._err_gain * ((beta_meas - beta_raw) - self._err_f)
-        else:
-            beta_meas = beta_s  # no measured β: the model alone
-            tau_top = z1 * (w_td - beta_s)
-        # α¹(0) = 2ω_TD − β¹(0) follows V_1 when ω_TD follows x; ẋ (the V̇ term) from
-        # the smoothed predictions one step ahead
-        x = 0.5 * (v1 + beta_s + self._err_f)
-        dx = 0.5 * ((v1_next - v1) + (beta_s_next - beta_s)) / h
-        i_td = m.top_drive_inertia_kgm2
-        u = tau_top + i_td * (dx + self.k_0_per_s * (x - w_td))
-        # eqs 51-53: the part of V_1 due to d̂ (linear in d̂), through the same
-        # top-drive law; returned by the hook so mode 2 adds it
-        d_hat = self.disturbance_estimate_nm
-        v1_d, v1_d_next = self._g_d * d_hat, self._g_d_next * d_hat
-        self._u_d = i_td * (0.5 * (v1_d_next - v1_d) / h + 0.5 * self.k_0_per_s * v1_d)
-        d_part = v1_d
+        refs = (w_ref, dw_ref, w_ref_next, dw_ref_next)
+        u_full, terms = self._law(full, refs, d_visc + d_hat, w_td, meas)
+        # eqs 51-53: the part due to d̂ (the law is affine in d), returned by the hook
+        # so that mode 2 adds it; the law's own command is the rest
+        u = self._law(pred, refs, d_visc, w_td, meas)[0] if d_hat != 0.0 else u_full
+        self._u_d = u_full - u
         limit = self.context.torque_limit_nm
         total = u + (self._u_d if self.mode is Mode.CANCEL else 0.0)
         self._saturated = abs(total) >= limit
         self._record(
             d_correction_nm=self._d_corr_nm,
             reference_rad_s=w_ref,
-            omega_dh_pred_rad_s=omega_pred + float(self.predictor.d_weights[0]) * d_hat,
-            v1_rad_s=v1 + d_part,
-            beta_top_rad_s=beta_meas,
-            beta_model_rad_s=beta_s,
+            omega_dh_pred_rad_s=float(full[0]),
             beta_error_rad_s=self._err_f,
-            target_omega_td_rad_s=x + 0.5 * d_part,
-            pipe_torque_nm=tau_top,
             disturbance_torque_nm=self._u_d,
+            **terms,
         )
         if self.observer is not None:
             self._record(omega_dh_est_rad_s=self.observer.omega_dh_estimate())

@@ -227,3 +227,39 @@ def test_noise_is_seeded_from_the_context():
     assert first == second
     other = type(ctx)(ctx.string, ctx.reference, ctx.torque_limit_nm, ctx.period_s, seed=7)
     assert commands(Recursive(p, other)) != first
+
+
+# ---------------------------------------------------------------- model error
+@pytest.mark.parametrize("scale", [0.95, 1.05])
+def test_a_tracks_with_the_pipe_shear_modulus_off_by_5_percent(scale):
+    """The law's model has the pipe's G off by ±5 % (wave speed and impedance ±2.5 %,
+    transport time ±12 ms); the plant is nominal.  (±10 % is not tolerated.)"""
+    import dataclasses
+
+    from bench.simulate import build_plant, measurement_from
+    from controllers.base import ControlContext
+
+    sc = load_scenario("paper-a")
+    sections = list(sc.string.sections)
+    sections[0] = dataclasses.replace(
+        sections[0], shear_modulus_pa=sections[0].shear_modulus_pa * scale
+    )
+    model = dataclasses.replace(sc.string, sections=tuple(sections))
+    ctx = ControlContext(model, sc.reference, sc.torque_limit_nm, sc.control_period_s, 0)
+    law = Recursive(RecursiveParams(), ctx)
+    plant = build_plant(sc)
+    out = plant.output()
+    h = sc.control_period_s
+    t = np.arange(round(sc.duration_s / h)) * h
+    omega = np.empty(len(t))
+    for k, tk in enumerate(t):
+        omega[k] = out.omega_dh_rad_s
+        out = plant.step(law.step(measurement_from(out, True), tk), h)
+    for start, end, target in ((20.0, 60.0, 120.0), (60.0, 100.0, 60.0)):
+        tail = (t >= end - 10.0) & (t < end)
+        assert np.ptp(omega[tail]) * RPM < 0.5
+        assert abs(np.mean(omega[tail]) * RPM - target) < 1.0
+        window = (t >= start) & (t < end)
+        step = target - (0.0 if start == 20.0 else 120.0)
+        overshoot = np.max((omega[window] * RPM - target) * np.sign(step)) / abs(step)
+        assert overshoot < 0.02
