@@ -263,3 +263,15 @@ def test_a_tracks_with_the_pipe_shear_modulus_off_by_5_percent(scale):
         step = target - (0.0 if start == 20.0 else 120.0)
         overshoot = np.max((omega[window] * RPM - target) * np.sign(step)) / abs(step)
         assert overshoot < 0.02
+
+
+def test_b_output_feedback_with_disturbance_rejection_reaches_the_plateaus():
+    # surface measurements only: release detected on the observer's (delayed) estimate
+    result, m = run("paper-b", "controller.output_feedback=true", *DR)
+    released = release_time_s(result)
+    assert [t for t in m["stick_slip_times_s"] if t > released] == []
+    for w in m["windows"]:
+        assert w["residual_osc_rpm"] < 5.0, w  # achieved 0.83 / 0.33 rpm
+    for start, end, target in ((50.0, 60.0, 120.0), (90.0, 100.0, 60.0)):
+        sel = (result.t_s >= start) & (result.t_s < end)
+        assert abs(np.mean(result.omega_dh_rad_s[sel]) * RPM - target) < 1.0
