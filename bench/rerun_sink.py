@@ -195,6 +195,8 @@ class RerunSink:
         Wall time between two sends, s.
     grpc_port, web_port : int, optional
         Ports for ``serve``/``spawn`` (default: free ones); always on 127.0.0.1.
+    log_dir : path, optional
+        Where the viewer's output goes (``rerun.log``); discarded when not given.
     """
 
     def __init__(
