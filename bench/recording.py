@@ -19,13 +19,15 @@ Clocks and timestamps (integer nanoseconds)
 -------------------------------------------
 ``lockstep``
     ``log_time`` = simulation time at which the recorder saw the message (the ``sim_ns``
-    argument); ``publish_time`` = the sender's simulation time (``sent_ns``, default the
-    same), so a delayed TORQUE_CMD shows its latency as ``log_time − publish_time``.
+    argument); ``publish_time`` = the sender's simulation time (``sent_sim_ns``, default
+    the same), so a delayed TORQUE_CMD shows its latency as ``log_time − publish_time``.
 ``realtime``
     ``log_time`` = monotonic wall time of reception since the run's origin (``recv_ns``,
     an absolute ``time.monotonic_ns()`` stamp, default: now); ``publish_time`` = the
     sender's monotonic stamp (``sent_ns``) since the same origin.
 
+``recv_ns`` and ``sent_ns`` are monotonic stamps and count only in realtime;
+``sent_sim_ns`` counts only in lockstep — so a caller may pass all three whatever the clock.
 Every message also carries ``sim_time_ns`` (field 1), so both clocks are in the log
 whichever drives ``log_time``.  The ``drillbench.run`` metadata says which one does
 (``log_time_clock``), with the origin's UTC time.
@@ -534,12 +536,14 @@ class Recorder:
             self._writer.add_attachment(Path(path).name, media, data)
 
     # ------------------------------------------------------------------ clock
-    def _times(self, sim_ns: int, recv_ns: int | None, sent_ns: int | None) -> tuple[int, int]:
+    def _times(
+        self, sim_ns: int, recv_ns: int | None, sent_ns: int | None, sent_sim_ns: int | None
+    ) -> tuple[int, int]:
         if self.realtime:
             log = (time.monotonic_ns() if recv_ns is None else recv_ns) - self.origin_ns
             pub = log if sent_ns is None else sent_ns - self.origin_ns
             return max(log, 0), max(pub, 0)
-        return sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
+        return sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
 
     def _check(self) -> None:
         if self._finished:
@@ -574,6 +578,7 @@ class Recorder:
         *,
         recv_ns: int | None = None,
         sent_ns: int | None = None,
+        sent_sim_ns: int | None = None,
         decoded: Mapping[str, Any] | None = None,
     ) -> None:
         """One CAN frame seen on the bus (a ``can.Message``), raw and decoded through the DBC.
@@ -586,8 +591,9 @@ class Recorder:
         sim_ns : int
             Simulation time, ns (the step the frame belongs to, or the plant's time now).
         recv_ns, sent_ns : int, optional
-            Absolute ``time.monotonic_ns()`` stamps (realtime) or the sender's simulation
-            time (lockstep, ``sent_ns`` only); see the module docstring.
+            Realtime: absolute ``time.monotonic_ns()`` stamps of reception and sending.
+        sent_sim_ns : int, optional
+            Lockstep: the sender's simulation time, ns (see the module docstring).
         decoded : mapping, optional
             Signal values already decoded (``drivers.codec.DecodedFrame.values``), to save
             decoding twice; decoded here with cantools otherwise.
@@ -595,9 +601,9 @@ class Recorder:
         if self._finished:
             self._check()
         if self.realtime:
-            log, pub = self._times(sim_ns, recv_ns, sent_ns)
+            log, pub = self._times(sim_ns, recv_ns, sent_ns, None)
         else:
-            log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
+            log, pub = sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
         self._frames += 1
         self._queue(self._encode_frame, (msg, sim_ns, log, pub, decoded))
 
@@ -694,14 +700,15 @@ class Recorder:
         *,
         recv_ns: int | None = None,
         sent_ns: int | None = None,
+        sent_sim_ns: int | None = None,
     ) -> None:
         """Plant truth of one control step (one message per step on ``/plant/truth``)."""
         if self._finished:
             self._check()
         if self.realtime:
-            log, pub = self._times(sim_ns, recv_ns, sent_ns)
+            log, pub = self._times(sim_ns, recv_ns, sent_ns, None)
         else:
-            log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
+            log, pub = sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
         self._steps += 1
         self._queue(self._encode_plant, (sim_ns, log, pub, truth))
 
@@ -722,6 +729,7 @@ class Recorder:
         *,
         recv_ns: int | None = None,
         sent_ns: int | None = None,
+        sent_sim_ns: int | None = None,
     ) -> None:
         """Speed and torque along the string (cell centres, top to bottom), ~10 Hz.
 
@@ -731,7 +739,7 @@ class Recorder:
         """
         if self._finished:
             self._check()
-        log, pub = self._times(sim_ns, recv_ns, sent_ns)
+        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._queue(self._encode_profile, (sim_ns, step, log, pub, x_m, omega_rad_s, tau_nm, stuck))
 
     def _encode_profile(
@@ -767,6 +775,7 @@ class Recorder:
         *,
         recv_ns: int | None = None,
         sent_ns: int | None = None,
+        sent_sim_ns: int | None = None,
     ) -> None:
         """The controller's internal terms of one step (names fixed at the first call).
 
@@ -776,9 +785,9 @@ class Recorder:
         if self._finished:
             self._check()
         if self.realtime:
-            log, pub = self._times(sim_ns, recv_ns, sent_ns)
+            log, pub = self._times(sim_ns, recv_ns, sent_ns, None)
         else:
-            log, pub = sim_ns, sim_ns if sent_ns is None else max(sent_ns, 0)
+            log, pub = sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
         self._queue(
             self._encode_internals,
             (sim_ns, step, compute_ns, log, pub, tuple(values), tuple(values.values())),
@@ -823,7 +832,7 @@ class Recorder:
         """A bus statistics snapshot (``undecodable`` is the recorder's own count)."""
         if self._finished:
             self._check()
-        log, pub = self._times(sim_ns, recv_ns, None)
+        log, pub = self._times(sim_ns, recv_ns, None, None)
         self._queue(self._encode_bus, (sim_ns, log, pub, stats))
 
     def _encode_bus(self, sim_ns: int, log: int, pub: int, stats: BusStats) -> None:
@@ -846,7 +855,7 @@ class Recorder:
         """A discrete event on ``/events``: a frame fault, a state change, an error."""
         if self._finished:
             self._check()
-        log, _pub = self._times(sim_ns, recv_ns, None)
+        log, _pub = self._times(sim_ns, recv_ns, None, None)
         self._queue(self._encode_event, (sim_ns, log, level, source, kind, frame, text))
 
     def _encode_event(

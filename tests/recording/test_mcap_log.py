@@ -45,7 +45,7 @@ def recorded(tmp_path_factory):
             for msg in plant_frames(codec, sample.step, sample.t_s, sample.tau_motor_nm):
                 # the command arrives 20 ms (2 steps) after it was sent, in simulated time
                 sent = sim_ns - 2 * PERIOD_NS if msg.arbitration_id == 0x110 else None
-                rec.frame(msg, sim_ns, sent_ns=sent)
+                rec.frame(msg, sim_ns, sent_sim_ns=sent)
                 frames.append(msg)
             record(sample)
             if sample.step % 100 == 0:
@@ -216,6 +216,25 @@ def test_realtime_clock_uses_monotonic_wall_time(tmp_path):
     run = log["metadata"]["drillbench.run"]
     assert run["clock"] == "realtime" and "monotonic" in run["log_time_clock"]
     assert run["origin_monotonic_ns"] == str(origin)
+
+
+def test_each_clock_ignores_the_other_clocks_stamps(tmp_path):
+    scenario = load_scenario("paper-a")
+    truth = PlantTruth(1, 0.01, 0, 0, 0, 0, 0, 0, 0)
+    mono = time.monotonic_ns()
+    with Recorder(tmp_path / "ls", RunInfo.from_scenario(scenario, clock="lockstep")) as rec:
+        rec.plant(10_000_000, truth, recv_ns=mono, sent_ns=mono - 5)  # monotonic: ignored
+        rec.plant(20_000_000, truth, sent_sim_ns=15_000_000)
+        rec.finish()
+    (m0, _), (m1, _) = read_log(tmp_path / "ls" / "run.mcap")["topics"][TOPICS["plant"]]
+    assert (m0.log_time, m0.publish_time) == (10_000_000, 10_000_000)
+    assert (m1.log_time, m1.publish_time) == (20_000_000, 15_000_000)
+    info = RunInfo.from_scenario(scenario, clock="realtime")
+    with Recorder(tmp_path / "rt", info, origin_monotonic_ns=mono) as rec:
+        rec.plant(10_000_000, truth, recv_ns=mono + 7, sent_sim_ns=3)  # simulated: ignored
+        rec.finish()
+    ((m, _),) = read_log(tmp_path / "rt" / "run.mcap")["topics"][TOPICS["plant"]]
+    assert (m.log_time, m.publish_time) == (7, 7)
 
 
 def test_an_error_is_recorded_and_the_file_finalised(tmp_path):
