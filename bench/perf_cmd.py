@@ -21,6 +21,7 @@ BENCHMARKS: dict[str, str] = {
     "can-lockstep": "bench.perf_can:lockstep_rows",
     "can-load": "bench.perf_can:bus_load_rows",
     "recording": "bench.perf_recording:run",
+    "run": "bench.perf_run:run",
 }
 
 

@@ -9,7 +9,10 @@ one channel, so every frame one client sends reaches all the others.
 passes a loopback address and refuses anything else.  The port is chosen by the
 kernel (port 0), so parallel runs never collide.
 
-Run as a program (``python -m drivers.remote_server``) it prints one JSON line with the
+Run as a program (``python -m drivers.remote_server``, what :class:`RemoteServerProcess`
+starts) it serves with the lean relay of :mod:`drivers.remote_relay` by default (the same
+protocol in one thread, without the per-client virtual buses and thread hand-offs;
+``--impl can-remote`` for python-can-remote's own server), prints one JSON line with the
 address, serves until its stdin closes (so it dies with its parent, no orphan) or it
 gets SIGTERM, and exits 0.
 """
@@ -37,6 +40,10 @@ logger = logging.getLogger(__name__)
 
 #: Host every server of the bench binds to.
 LOOPBACK = "127.0.0.1"
+
+#: Server implementations behind ``remote``: the lean relay of :mod:`drivers.remote_relay`
+#: (the default: a third of the per-frame cost) or python-can-remote's own server.
+IMPLEMENTATIONS = ("relay", "can-remote")
 
 
 def check_loopback(host: str) -> str:
@@ -122,13 +129,23 @@ class RemoteServerProcess:
         TCP port; 0 lets the kernel choose a free one.
     start_timeout_s : float
         How long to wait for the child to report its address, s.
+    impl : {"relay", "can-remote"}
+        The server behind the address (see :data:`IMPLEMENTATIONS`).
     """
 
     def __init__(
-        self, host: str = LOOPBACK, port: int = 0, *, start_timeout_s: float = 20.0
+        self,
+        host: str = LOOPBACK,
+        port: int = 0,
+        *,
+        start_timeout_s: float = 20.0,
+        impl: str = "relay",
     ) -> None:
         check_loopback(host)
+        if impl not in IMPLEMENTATIONS:
+            raise ConfigError(f"remote server: impl must be one of {IMPLEMENTATIONS}, got {impl!r}")
         self.channel = f"drillbench-remote-{uuid.uuid4().hex[:8]}"
+        self.impl = impl
         cmd = [
             sys.executable,
             "-m",
@@ -139,6 +156,8 @@ class RemoteServerProcess:
             str(port),
             "--channel",
             self.channel,
+            "--impl",
+            impl,
         ]
         env = dict(os.environ)
         # The child must import drivers from the same tree as us.
@@ -220,8 +239,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--host", default=LOOPBACK)
     parser.add_argument("--port", type=int, default=0)
     parser.add_argument("--channel", default="drillbench-remote")
+    parser.add_argument(
+        "--impl",
+        choices=IMPLEMENTATIONS,
+        default="relay",
+        help="relay: drivers.remote_relay (one thread, same protocol); can-remote: "
+        "python-can-remote's own server",
+    )
     args = parser.parse_args(argv)
-    server = RemoteServerThread(args.host, args.port, args.channel)
+    if args.impl == "relay":
+        from drivers.remote_relay import RelayServerThread
+
+        server: Any = RelayServerThread(args.host, args.port, args.channel)
+    else:
+        server = RemoteServerThread(args.host, args.port, args.channel)
     sys.stdout.write(json.dumps({"host": server.host, "port": server.port, "pid": os.getpid()}))
     sys.stdout.write("\n")
     sys.stdout.flush()

@@ -1,0 +1,123 @@
+"""``drillbench perf run``: the HIL session's speed, and what recording costs it.
+
+Lockstep ``paper-c`` at 100 Hz control over the ``remote`` bus (the bench's loopback
+relay), three processes on the bus (plant, controller, orchestrator) plus the relay:
+
+* recording off (the orchestrator still reads and decodes every frame and the side
+  channels, and builds the per-step table), MCAP, and MCAP + Rerun save — interleaved,
+  ``repeats`` times each, the fastest of each counting, so the overhead is measured side
+  by side in one run on the same machine load;
+* the same MCAP case over python-can-remote's own server, for scale;
+* a realtime run at 100 Hz with MCAP: the plant's wake-up lateness (jitter)
+  percentiles and overruns.
+
+Targets (issue 5): lockstep with MCAP at least 10× faster than real time; MCAP + Rerun at
+most 15 % slower than recording off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from bench.config import load_scenario
+from bench.run import RunOptions, run_scenario
+
+CASES = ("off", "MCAP", "MCAP + Rerun save")
+
+
+def _lockstep(case: str, sim_s: float, folder: Path, bus: str) -> dict[str, Any]:
+    scenario = load_scenario("paper-c")
+    options = RunOptions(
+        bus=bus,
+        clock="lockstep",
+        duration_s=sim_s,
+        out_dir=folder,
+        record=case != "off",
+        rerun="save" if "Rerun" in case else "off",
+    )
+    outcome = run_scenario(scenario, options)
+    steps = len(outcome.result)
+    return {
+        "wall_s": outcome.wall_s,
+        "steps": steps,
+        "frames": outcome.frames,
+        "realtime_factor": steps * scenario.control_period_s / outcome.wall_s,
+    }
+
+
+def _realtime(sim_s: float, folder: Path) -> dict[str, Any]:
+    scenario = load_scenario("paper-c")
+    options = RunOptions(bus="remote", clock="realtime", duration_s=sim_s, out_dir=folder)
+    outcome = run_scenario(scenario, options)
+    return outcome.metrics["realtime"]
+
+
+def run(args: argparse.Namespace) -> list[dict]:
+    """Rows: each lockstep case with its real-time factor and overhead, then realtime."""
+    from drivers.remote_server import RemoteServerProcess
+
+    quick = getattr(args, "quick", False)
+    sim_s = 20.0 if quick else 100.0
+    repeats = 1 if quick else 3
+    best: dict[str, dict[str, Any]] = {}
+    rows: list[dict] = []
+    with tempfile.TemporaryDirectory(prefix="drillbench-perf-run-") as tmp:
+        root = Path(tmp)
+        _lockstep("MCAP", 2.0, root / "warmup", "remote")
+        for i in range(repeats):
+            for case in CASES:
+                got = _lockstep(case, sim_s, root / f"{i}-{len(best)}-{case[:4]}", "remote")
+                if case not in best or got["wall_s"] < best[case]["wall_s"]:
+                    best[case] = got
+        with RemoteServerProcess(impl="can-remote") as server:
+            legacy = _lockstep("MCAP", sim_s, root / "can-remote", f"remote:{server.url}")
+        rt_s = 5.0 if quick else 20.0
+        realtime = _realtime(rt_s, root / "realtime")
+    nan = float("nan")
+    no_jitter = {"jitter_p50_us": nan, "jitter_p99_us": nan, "jitter_max_us": nan, "overruns": nan}
+    base = best["off"]["wall_s"]
+    for case in CASES:
+        b = best[case]
+        rows.append(
+            {
+                "case": f"lockstep, recording {case}" if case == "off" else f"lockstep, {case}",
+                "bus": "remote (relay)",
+                "sim_s": sim_s,
+                "wall_s": b["wall_s"],
+                "realtime_factor": b["realtime_factor"],
+                "steps_per_s": b["steps"] / b["wall_s"],
+                "overhead_pct": 100.0 * (b["wall_s"] / base - 1.0),
+                **no_jitter,
+            }
+        )
+    rows.append(
+        {
+            "case": "lockstep, MCAP",
+            "bus": "remote (python-can-remote server)",
+            "sim_s": sim_s,
+            "wall_s": legacy["wall_s"],
+            "realtime_factor": legacy["realtime_factor"],
+            "steps_per_s": legacy["steps"] / legacy["wall_s"],
+            "overhead_pct": nan,
+            **no_jitter,
+        }
+    )
+    rows.append(
+        {
+            "case": f"realtime 100 Hz, MCAP ({realtime['priority'] or 'normal priority'})",
+            "bus": "remote (relay)",
+            "sim_s": rt_s,
+            "wall_s": rt_s,
+            "realtime_factor": 1.0,
+            "steps_per_s": realtime["ticks"] / rt_s,
+            "overhead_pct": nan,
+            "jitter_p50_us": realtime["jitter_p50_us"],
+            "jitter_p99_us": realtime["jitter_p99_us"],
+            "jitter_max_us": realtime["jitter_max_us"],
+            "overruns": realtime["overruns"],
+        }
+    )
+    return rows
