@@ -33,8 +33,7 @@ def plot_runs(results: Sequence[RunResult], path: Path, title: str = "") -> Path
     import matplotlib.pyplot as plt
 
     rows = len(results)
-    fig, axes = plt.subplots(rows, 2, figsize=(12, 2.6 * rows + 0.6), squeeze=False,
-                             sharex=True)
+    fig, axes = plt.subplots(rows, 2, figsize=(12, 2.6 * rows + 0.6), squeeze=False, sharex=True)
     for (ax_w, ax_t), r in zip(axes, results, strict=True):
         ax_w.plot(r.t_s, r.omega_ref_rad_s * _RPM, "k--", lw=1, label="reference")
         ax_w.plot(r.t_s, r.omega_td_rad_s * _RPM, lw=1, label="top drive")
