@@ -399,7 +399,9 @@ class RunSession:
         self._k_start_ns = self._started_ns
         if self._plant_start() == "command":
             self.supervisor.start()
-        self._event(f"run started: {', '.join(self.children)} on {spec}, {opts.clock} clock")
+        pids = ", ".join(f"{n} pid {c.pid}" for n, c in self.children.items())
+        self._event(f"run started: {pids} on {spec}, {opts.clock} clock")
+        self._message(logging.INFO, f"running: {pids}")
 
     def _plant_start(self) -> str:
         if self.options.start is not None:
