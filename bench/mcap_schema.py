@@ -405,6 +405,39 @@ def internals_schema(names: Sequence[str]) -> MessageSchema:
     )
 
 
+#: Fields of the controller's input/output record (after ``sim_time_ns``), in order; SI units.
+CONTROLLER_IO_FIELDS = (
+    "step",
+    "t_s",
+    "omega_td_rad_s",
+    "tau_td_nm",
+    "tau_motor_nm",
+    "omega_dh_rad_s",
+    "disturbance_nm",
+    "torque_nm",
+)
+
+
+def controller_io_schema() -> MessageSchema:
+    """What the control law was given and what it answered, step by step.
+
+    The measurement as the law saw it (after the link's measurement path: latency,
+    quantisation), so ``drillbench replay --controller`` can re-run a law open-loop on
+    exactly its inputs; the frames on the bus are what the plant sent, before that path.
+    """
+    kinds = [("sim_time_ns", Kind.INT), ("step", Kind.INT)]
+    kinds += [(name, Kind.DOUBLE) for name in CONTROLLER_IO_FIELDS[1:]]
+    return MessageSchema(
+        "ControllerIO",
+        numbered(kinds),
+        comment="Control step k as the controller saw it: t_s = t_k; omega_td_rad_s, tau_td_nm, "
+        "tau_motor_nm (applied over the previous step) the measurement after the link's "
+        "measurement path; omega_dh_rad_s, disturbance_nm the truth fields (NaN for laws "
+        "that do not get them); torque_nm the command it sent (the law's output, clamped to "
+        "TORQUE_CMD's range by a controller node on a bus), before the command path.",
+    )
+
+
 #: Fields of the bus statistics record (after ``sim_time_ns``).
 BUS_STATS_FIELDS = (
     ("frames", Kind.INT),

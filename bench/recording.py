@@ -8,6 +8,7 @@ from a node's control loop (a chunk close stalls for about a millisecond):
 ...     rec.plant(sim_ns, PlantTruth(k, t, ...))     # control rate, from the plant's side channel
 ...     rec.profile(sim_ns, k, x_m, omega, tau)      # ~10 Hz
 ...     rec.internals(sim_ns, k, ctrl.internals())   # control rate
+...     rec.controller_io(sim_ns, ControllerIO(k, t, ...))  # control rate: the law's view
 ...     rec.bus_stats(sim_ns, BusStats(...))         # ~1 Hz
 ...     rec.finish(metrics)                          # metadata, summary, footer
 
@@ -66,6 +67,7 @@ from bench.mcap_schema import (
     bools_payload,
     bus_stats_schema,
     can_frame_schema,
+    controller_io_schema,
     dbc_schemas,
     event_schema,
     floats_payload,
@@ -87,6 +89,7 @@ TOPICS = {
     "plant": "/plant/truth",
     "profile": "/plant/profile",
     "internals": "/controller/internals",
+    "io": "/controller/io",
     "bus": "/bus/stats",
     "events": "/events",
 }
@@ -146,6 +149,38 @@ class PlantTruth(NamedTuple):
     tau_motor_nm: float
     disturbance_nm: float
     stuck_fraction: float
+
+
+class ControllerIO(NamedTuple):
+    """Control step k as the control law saw it, and its answer (SI units).
+
+    What ``drillbench replay --controller`` re-runs a law on: the measurement after the
+    link's measurement path (the bus frames are what the plant sent, before it).
+
+    Attributes
+    ----------
+    step : int
+        k.
+    t_s : float
+        t_k, s (the time the law was stepped with).
+    omega_td_rad_s, tau_td_nm, tau_motor_nm : float
+        The measurement: top-drive speed, rad/s; pipe torque at the top, N·m; motor
+        torque applied over the previous step, N·m.
+    omega_dh_rad_s, disturbance_nm : float
+        The truth fields, rad/s and N·m (NaN for laws that do not get them).
+    torque_nm : float
+        The command sent, N·m: the law's output (a controller node on a bus clamps it to
+        TORQUE_CMD's range), before the command path.
+    """
+
+    step: int
+    t_s: float
+    omega_td_rad_s: float
+    tau_td_nm: float
+    tau_motor_nm: float
+    omega_dh_rad_s: float
+    disturbance_nm: float
+    torque_nm: float
 
 
 class BusStats(NamedTuple):
@@ -457,6 +492,13 @@ class Recorder:
             self._profile,
             TOPICS["profile"],
             {"units": _json({"x_m": "m", "omega_rad_s": "rad/s", "tau_nm": "N.m"})},
+        )
+        self._io = controller_io_schema()
+        self._io_pack = self._io.pack
+        self._io_id = self._schema_channel(
+            self._io,
+            TOPICS["io"],
+            {"units": _json({"t_s": "s", "omega": "rad/s", "tau": "N.m", "torque_nm": "N.m"})},
         )
         self._bus = bus_stats_schema()
         self._bus_id = self._schema_channel(self._bus, TOPICS["bus"], {})
@@ -828,6 +870,27 @@ class Recorder:
         if self.rerun is not None:
             self.rerun.internals(log, keys, row)
 
+    def controller_io(
+        self,
+        sim_ns: int,
+        io: ControllerIO,
+        *,
+        recv_ns: int | None = None,
+        sent_ns: int | None = None,
+        sent_sim_ns: int | None = None,
+    ) -> None:
+        """What the law got and answered at one step (one message per step, ``/controller/io``)."""
+        if self._finished:
+            self._check()
+        if self.realtime:
+            log, pub = self._times(sim_ns, recv_ns, sent_ns, None)
+        else:
+            log, pub = sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
+        self._queue(self._encode_io, (sim_ns, log, pub, io))
+
+    def _encode_io(self, sim_ns: int, log: int, pub: int, io: ControllerIO) -> None:
+        self._add(self._io_id, log, pub, self._io_pack((sim_ns, *io)))
+
     def bus_stats(self, sim_ns: int, stats: BusStats, *, recv_ns: int | None = None) -> None:
         """A bus statistics snapshot (``undecodable`` is the recorder's own count)."""
         if self._finished:
@@ -991,8 +1054,8 @@ class Recorder:
 def simulation_observer(recorder: Recorder, period_s: float, profile_hz: float = 10.0):
     """An observer for :func:`bench.simulate.simulate` that records every step.
 
-    Records plant truth and internals at the control rate and the string profile at
-    ``profile_hz`` (no bus, so no frame channels).
+    Records plant truth, internals and the controller's inputs and command at the control
+    rate, and the string profile at ``profile_hz`` (no bus, so no frame channels).
     """
     period_ns = round(period_s * 1e9)
     every = max(1, round(1.0 / (profile_hz * period_s)))
@@ -1016,6 +1079,20 @@ def simulation_observer(recorder: Recorder, period_s: float, profile_hz: float =
             ),
         )
         recorder.internals(sim_ns, k, sample.internals, sample.compute_ns)
+        m = sample.measurement
+        recorder.controller_io(
+            sim_ns,
+            ControllerIO(
+                k,
+                sample.t_s,
+                m.omega_td_rad_s,
+                m.tau_td_nm,
+                m.tau_motor_nm,
+                m.omega_dh_rad_s,
+                m.disturbance_nm,
+                sample.command_nm,
+            ),
+        )
         if k % every == 0:
             prof = sample.plant.profile()
             recorder.profile(sim_ns, k, prof.x_m, prof.omega_rad_s, prof.tau_nm, prof.stuck)

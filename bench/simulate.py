@@ -125,6 +125,10 @@ class StepSample:
         The controller's compute time for this step, ns.
     plant : DrillStringPlant
         The plant, still at t_k (read-only use: e.g. ``plant.profile()``).
+    measurement : Measurement
+        What the controller was given at t_k.
+    command_nm : float
+        What the controller answered, N·m (before the wire's encoding with ``wire=True``).
     """
 
     step: int
@@ -135,6 +139,8 @@ class StepSample:
     internals: Mapping[str, float]
     compute_ns: int
     plant: DrillStringPlant
+    measurement: Measurement
+    command_nm: float
 
 
 #: Called once per control step, before the plant steps (e.g. the recorder).
@@ -180,6 +186,7 @@ def simulate(
             t0 = time.perf_counter_ns()
             u = ctrl.step(meas, t)
             compute[k] = time.perf_counter_ns() - t0
+            command = u
             if wire_loop is not None:
                 u = wire_loop.command(u)
             terms = ctrl.internals()
@@ -189,7 +196,9 @@ def simulate(
                 internals[name][k] = value
             ref = scenario.reference.value(t)
             if observer is not None:
-                observer(StepSample(k, t, out, ref, u, terms, int(compute[k]), plant))
+                observer(
+                    StepSample(k, t, out, ref, u, terms, int(compute[k]), plant, meas, command)
+                )
             cols[:, k] = (
                 t,
                 ref,
