@@ -689,12 +689,17 @@ class RunSession:
         rec = self.recorder
         if rec is None:
             return
+        from bench.recording import ControllerIO
+
         names = self.rows.internals_names
         period_ns = self.period_ns
         for r in rows:
             k = r[_C_K]
             values = dict(zip(names, r[_C_INTERNALS:], strict=False))
             rec.internals(k * period_ns, k, values, r[_C_NS], recv_ns=r[_C_RX])
+            # what the law saw (after the measurement path) and sent: replay re-runs it
+            io = ControllerIO(k, *r[_C_T : _C_U + 1])
+            rec.controller_io(k * period_ns, io, recv_ns=r[_C_RX])
 
     def _on_log(self, child: _Child, level: int, name: str, text: str) -> None:
         if level >= logging.WARNING:
