@@ -1,4 +1,5 @@
-"""``drillbench doctor``: which bus ``auto`` picks and why, how to get vcan0, versions.
+"""``drillbench doctor``: which bus ``auto`` picks and why, how to get vcan0, whether this
+machine holds real time at 100 Hz and 1 kHz, versions.
 
 The checks live in :mod:`bench.doctor` (a registry: new checks are one entry there);
 this module only prints them.  Exit 0 when every check passed, 1 otherwise.
@@ -24,7 +25,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bus", help="bus config string to probe instead of auto (e.g. socketcan:can0)"
     )
-    parser.add_argument("--no-probe", action="store_true", help="do not open the bus (report only)")
+    parser.add_argument(
+        "--no-probe",
+        action="store_true",
+        help="do not open the bus, measure no loop (report only)",
+    )
+    parser.add_argument(
+        "--realtime-s",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="seconds the realtime check measures at each rate (default 2)",
+    )
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
 
 
@@ -34,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     for name in chosen:
         if name not in CHECKS:
             raise UnknownNameError("doctor check", name, list(CHECKS))
-    options = {"bus": args.bus, "probe": not args.no_probe}
+    options = {"bus": args.bus, "probe": not args.no_probe, "realtime_s": args.realtime_s}
     results = [run_check(name, options) for name in chosen]
     if args.json:
         print(json.dumps({r.name: {"ok": r.ok, **r.data} for r in results}, indent=2))

@@ -873,6 +873,8 @@ class RunSession:
                 "jitter_p99_us": s["lateness_p99_us"],
                 "jitter_max_us": s["lateness_max_us"],
                 "watchdog_trips": plant.done.get("watchdog_trips", 0),
+                "plant_cpu_s": plant.done.get("cpu_s", math.nan),
+                "plant_wall_s": plant.done.get("wall_s", math.nan),
                 "priority": plant.notice,
             }
         return metrics

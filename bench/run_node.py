@@ -237,6 +237,7 @@ def _plant_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | None) -
     loop = make_plant_node(
         port, plant, cfg, on_step=on_step, supervisor_timeout_s=job.supervisor_timeout_s
     )
+    started_ns = time.monotonic_ns()
     holder["loop"] = loop
     with port:
         try:
@@ -258,6 +259,9 @@ def _plant_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | None) -
     if schedule is not None:
         summary["schedule"] = schedule.stats()
         summary["period_s"] = cfg.period_s
+    # CPU against wall time shows the realtime loop sleeps (no busy-wait on a shared core).
+    summary["cpu_s"] = time.process_time()
+    summary["wall_s"] = (time.monotonic_ns() - started_ns) / 1e9
     return summary
 
 

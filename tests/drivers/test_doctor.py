@@ -40,4 +40,6 @@ def test_doctor_flags_a_bus_that_does_not_open(capsys):
 
 def test_doctor_rejects_unknown_checks(capsys):
     assert main(["doctor", "nonsense"]) == 2
-    assert "unknown doctor check 'nonsense'; valid: bus, versions" in capsys.readouterr().err
+    assert (
+        "unknown doctor check 'nonsense'; valid: bus, realtime, versions" in capsys.readouterr().err
+    )
