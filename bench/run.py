@@ -48,6 +48,7 @@ from bench.side_channel import SideChannelReader
 from bench.simulate import RunResult
 from drivers.faults import IGNORED_KINDS
 from drivers.handshake import unwrap_step
+from drivers.port import BusLostError
 from drivers.runtime import NodeState
 
 logger = logging.getLogger(__name__)
@@ -354,6 +355,7 @@ class RunSession:
         self._latest: tuple | None = None
         self._closed = False
         self._stop_sent = False
+        self._bus_lost = False
         self._profile_every = (
             max(1, round(1.0 / (options.profile_hz * self.period_s))) if options.profile_hz else 0
         )
@@ -521,10 +523,17 @@ class RunSession:
         """Bus frames for up to ``slice_s``, then every side channel, then the children."""
         deadline = time.monotonic_ns() + round(slice_s * NS_PER_S)
         sup = self.supervisor
-        if sup is not None:
-            while sup.poll(deadline) is not None:
-                if time.monotonic_ns() >= deadline:
-                    break
+        if sup is not None and not self._bus_lost:
+            try:
+                while sup.poll(deadline) is not None:
+                    if time.monotonic_ns() >= deadline:
+                        break
+            except BusLostError:
+                # With every node of ours finished, a bus that goes away is the end of an
+                # external peer's session (its relay closed): nothing is lost.
+                if not all(c.done is not None for c in self.children.values()):
+                    raise
+                self._bus_lost = True
         else:
             time.sleep(slice_s)
         readers = [c.channel for c in self.children.values() if not c.channel.eof]
@@ -804,10 +813,11 @@ class RunSession:
             }
         else:
             # Controller alone: what it measured; the torque the plant applied over step k
-            # is the next measurement's tau_motor.
+            # is the next measurement's tau_motor, so the last step (no next one) is left out.
             c = np.array([r[:_C_INTERNALS] for r in ctrl_rows], dtype=float).reshape(-1, 10)
+            applied = c[1:, _C_TM]
+            c = c[:-1]
             k = c[:, _C_K].astype(np.int64)
-            applied = np.append(c[1:, _C_TM], np.nan) if len(c) else c[:, _C_TM]
             cols = {
                 "t": c[:, _C_T],
                 "w_td": c[:, _C_WTD],
@@ -928,7 +938,7 @@ class RunSession:
 
     def _drain_bus(self) -> None:
         """Read what is still queued on the orchestrator's bus (the nodes' last heartbeats)."""
-        if self.supervisor is None:
+        if self.supervisor is None or self._bus_lost:
             return
         end = time.monotonic_ns() + 20_000_000
         with contextlib.suppress(BenchError):
