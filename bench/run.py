@@ -411,6 +411,15 @@ class RunSession:
         return "command" if set(self.options.nodes) == set(NODES) else "peer"
 
     def _fork_nodes(self, spec: str, bus_fd: int | None) -> None:
+        import importlib
+
+        import controllers
+
+        # Imported once here, before the fork: the children start with them (under
+        # emulation in CI each import costs seconds).
+        for module in ("plant_emulator.node", "controllers.node", "drivers.handshake"):
+            importlib.import_module(module)
+        controllers.controller_class(self.scenario.controller_name)
         opts = self.options
         fault = os.environ.get(FAULT_ENV) or None
         inherited = [fd for fd in (bus_fd,) if fd is not None]

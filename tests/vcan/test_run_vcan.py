@@ -1,0 +1,111 @@
+"""``drillbench run`` over a real SocketCAN vcan0 (issue 5): lockstep runs of paper-a with
+two controllers, their logs checked, and the bus read live by can-utils' ``candump``
+piped into ``python -m cantools decode drivers/drillbench.dbc`` while a run is on.
+
+Short runs (200 steps): in the CI VM Python is about 20 times slower than on the host.
+The runs are in-process (``bench.cli.main``): the nodes are forked from this process,
+so nothing is imported twice.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from bench.cli import main
+from bench.config import load_scenario
+from bench.recording import TOPICS
+from bench.simulate import simulate
+from drivers.codec import DBC_PATH
+from tests.recording.helpers import read_log
+from tests.vcan.gate import CHANNEL, REQUIRE_ENV
+
+pytestmark = pytest.mark.vcan
+
+DURATION = "2"
+STEPS = 200
+START_TIMEOUT_S = 60.0
+
+
+def _run(tmp_path: Path, controller: str) -> dict:
+    out, csv = tmp_path / controller, tmp_path / f"{controller}.csv"
+    code = main(
+        ["run", "paper-a", "--controller", controller, "--bus", f"socketcan:{CHANNEL}",
+         "--duration", DURATION, "--out", str(out), "--csv", str(csv), "--quiet"]
+    )  # fmt: skip
+    assert code == 0
+    log = read_log(out / "run.mcap")
+    topics = log["topics"]
+    assert log["metadata"]["drillbench.run"]["bus"] == f"socketcan:{CHANNEL}"
+    assert log["metadata"]["drillbench.result"]["status"] == "completed"
+    assert [d.step for _, d in topics[TOPICS["plant"]]] == list(range(STEPS))
+    assert len(topics[TOPICS["internals"]]) == STEPS
+    for name in ("PLANT_MEAS", "PLANT_TRUTH", "TORQUE_CMD"):
+        assert len(topics[f"{TOPICS['decoded']}{name}"]) >= STEPS, name
+    raw = topics[TOPICS["raw"]]
+    # Received frames carry the interface; the orchestrator's own (heartbeat, START) none.
+    channels = [d.channel for _, d in raw]
+    assert set(channels) <= {CHANNEL, ""} and channels.count(CHANNEL) >= 3 * STEPS
+    scenario = load_scenario("paper-a", [f"controller={{name: {controller}}}"])
+    want = np.array(simulate(scenario, float(DURATION), wire=True).rows())
+    got = np.genfromtxt(csv, delimiter=",", skip_header=1)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+    return log
+
+
+def test_lockstep_run_over_vcan0_with_stiff_pi(tmp_path):
+    _run(tmp_path, "stiff_pi")
+
+
+def test_candump_and_cantools_decode_a_live_run(tmp_path):
+    candump = shutil.which("candump")
+    if candump is None:
+        why = "candump not found: install the Debian package can-utils"
+        if os.environ.get(REQUIRE_ENV) == "1":
+            pytest.fail(why)
+        pytest.skip(why)
+    decoded = tmp_path / "decoded.txt"
+    dump = subprocess.Popen([candump, CHANNEL], stdout=subprocess.PIPE)
+    with decoded.open("wb") as sink:
+        decoder = subprocess.Popen(
+            [sys.executable, "-m", "cantools", "decode", str(DBC_PATH)],
+            stdin=dump.stdout,
+            stdout=sink,
+        )
+    assert dump.stdout is not None
+    dump.stdout.close()  # the decoder holds the pipe now
+    try:
+        # Neither tool has a ready signal: repeat a probe frame (an id the DBC does not
+        # know, printed as is) until it comes out of the decoder (bounded).
+        with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
+            deadline = time.monotonic() + START_TIMEOUT_S
+            while b" 7A0 " not in decoded.read_bytes():
+                assert time.monotonic() < deadline, "candump | cantools never showed the probe"
+                bus.send(can.Message(arbitration_id=0x7A0, is_extended_id=False, data=b"PROBE"))
+                time.sleep(0.2)
+        log = _run(tmp_path, "ztorque_ff")
+    finally:
+        dump.terminate()
+        dump.wait(20)
+        try:
+            decoder.wait(START_TIMEOUT_S)  # it decodes what is left in the pipe, then ends
+        except subprocess.TimeoutExpired:
+            decoder.kill()
+            decoder.wait(10)
+    lines = decoded.read_text().splitlines()
+    meas = [line for line in lines if "PLANT_MEAS(" in line]
+    cmds = [line for line in lines if "TORQUE_CMD(" in line]
+    # Every frame of the run went through candump and the DBC: as many as the log holds.
+    assert len(meas) == len(log["topics"][f"{TOPICS['decoded']}PLANT_MEAS"])
+    assert len(cmds) == len(log["topics"][f"{TOPICS['decoded']}TORQUE_CMD"])
+    assert all("omega_td:" in line and "rad/s" in line for line in meas)
+    assert any("mode: TORQUE" in line and "torque:" in line for line in cmds)
+    assert any("HEARTBEAT_PLANT(" in line and "state: RUNNING" in line for line in lines)
