@@ -10,6 +10,7 @@ so nothing is imported twice.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -100,12 +101,14 @@ def test_candump_and_cantools_decode_a_live_run(tmp_path):
         except subprocess.TimeoutExpired:
             decoder.kill()
             decoder.wait(10)
-    lines = decoded.read_text().splitlines()
-    meas = [line for line in lines if "PLANT_MEAS(" in line]
-    cmds = [line for line in lines if "TORQUE_CMD(" in line]
+    # cantools prints each frame's candump line, then the decoded message over several lines.
+    frames = re.split(rf"\n(?=\s+{CHANNEL}\s)", decoded.read_text())
+    meas = [f for f in frames if "PLANT_MEAS(" in f]
+    cmds = [f for f in frames if "TORQUE_CMD(" in f]
     # Every frame of the run went through candump and the DBC: as many as the log holds.
     assert len(meas) == len(log["topics"][f"{TOPICS['decoded']}PLANT_MEAS"])
     assert len(cmds) == len(log["topics"][f"{TOPICS['decoded']}TORQUE_CMD"])
-    assert all("omega_td:" in line and "rad/s" in line for line in meas)
-    assert any("mode: TORQUE" in line and "torque:" in line for line in cmds)
-    assert any("HEARTBEAT_PLANT(" in line and "state: RUNNING" in line for line in lines)
+    assert all("omega_td:" in f and "rad/s" in f and "tau_motor:" in f for f in meas)
+    assert all("torque:" in f and "Nm" in f for f in cmds)
+    assert any("mode: TORQUE" in f for f in cmds)
+    assert any("HEARTBEAT_PLANT(" in f and "state: RUNNING" in f for f in frames)
