@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "perf": ("bench.perf_cmd", "benchmarks (real-time factors, compute times, bus load)"),
     "compare": ("bench.compare_cmd", "every controller on every scenario: metrics table, figures"),
     "doctor": ("bench.doctor_cmd", "which CAN bus auto picks and why, vcan set-up, versions"),
+    "replay": ("bench.replay_cmd", "a recorded run's frames back on a bus, or a law on its inputs"),
 }
 
 

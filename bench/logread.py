@@ -241,8 +241,8 @@ class RunLog:
             if head != MCAP_MAGIC:
                 shown = head[:8]
                 raise LogFormatError(
-                    f"{self.path}: not an MCAP file (it starts with {shown!r}, "
-                    f"an MCAP file with {MCAP_MAGIC!r})"
+                    f"{self.path}: not an MCAP file (its first bytes are {shown!r}; an MCAP "
+                    f"file starts with {MCAP_MAGIC!r})"
                 )
             fh.seek(0)
             footer = False
