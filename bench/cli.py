@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("bench.compare_cmd", "every controller on every scenario: metrics table, figures"),
     "doctor": ("bench.doctor_cmd", "which CAN bus auto picks and why, vcan set-up, versions"),
     "replay": ("bench.replay_cmd", "a recorded run's frames back on a bus, or a law on its inputs"),
+    "review": ("bench.review_cmd", "recorded runs in the Rerun viewer, several overlaid"),
 }
 
 

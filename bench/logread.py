@@ -585,6 +585,22 @@ def resolve_log_path(path: str | Path) -> Path:
     return p
 
 
+def find_logs(paths: Sequence[str | Path]) -> list[Path]:
+    """Every log named by ``paths``: a ``.mcap`` file, a run folder (its ``run.mcap``), or
+    any other folder (every ``.mcap`` below it, sorted: e.g. a campaign's output)."""
+    out: list[Path] = []
+    for item in paths:
+        p = Path(item)
+        if p.is_dir() and not (p / MCAP_FILE).is_file():
+            found = sorted(p.rglob("*.mcap"))
+            if not found:
+                raise LogFormatError(f"{p}: no .mcap file in this folder")
+            out += found
+        else:
+            out.append(resolve_log_path(p))
+    return out
+
+
 def open_log(path: str | Path) -> RunLog:
     """Read a drillbench log (a ``.mcap`` file, or a run folder holding ``run.mcap``).
 
