@@ -6,7 +6,10 @@ relay), three processes on the bus (plant, controller, orchestrator) plus the re
 * recording off (the orchestrator still reads and decodes every frame and the side
   channels, and builds the per-step table), MCAP, and MCAP + Rerun save — interleaved,
   ``repeats`` times each, the fastest of each counting, so the overhead is measured side
-  by side in one run on the same machine load;
+  by side in one run on the same machine load.  ``overhead_pct`` is the run's wall time
+  (START to the end) over recording off's; ``orchestrator_cpu_s`` what the orchestrator
+  process spent (the recorder runs next to the lockstep ping-pong, so its CPU shows here
+  more than in the wall time while a core is free);
 * the same MCAP case over python-can-remote's own server, for scale;
 * a realtime run at 100 Hz with MCAP: the plant's wake-up lateness (jitter)
   percentiles and overruns.
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +42,12 @@ def _lockstep(case: str, sim_s: float, folder: Path, bus: str) -> dict[str, Any]
         record=case != "off",
         rerun="save" if "Rerun" in case else "off",
     )
+    cpu0 = time.process_time()
     outcome = run_scenario(scenario, options)
+    cpu = time.process_time() - cpu0
     steps = len(outcome.result)
     return {
+        "orchestrator_cpu_s": cpu,
         "wall_s": outcome.wall_s,
         "steps": steps,
         "frames": outcome.frames,
@@ -90,6 +97,7 @@ def run(args: argparse.Namespace) -> list[dict]:
                 "realtime_factor": b["realtime_factor"],
                 "steps_per_s": b["steps"] / b["wall_s"],
                 "overhead_pct": 100.0 * (b["wall_s"] / base - 1.0),
+                "orchestrator_cpu_s": b["orchestrator_cpu_s"],
                 **no_jitter,
             }
         )
@@ -102,6 +110,7 @@ def run(args: argparse.Namespace) -> list[dict]:
             "realtime_factor": legacy["realtime_factor"],
             "steps_per_s": legacy["steps"] / legacy["wall_s"],
             "overhead_pct": nan,
+            "orchestrator_cpu_s": legacy["orchestrator_cpu_s"],
             **no_jitter,
         }
     )
@@ -114,6 +123,7 @@ def run(args: argparse.Namespace) -> list[dict]:
             "realtime_factor": 1.0,
             "steps_per_s": realtime["ticks"] / rt_s,
             "overhead_pct": nan,
+            "orchestrator_cpu_s": nan,
             "jitter_p50_us": realtime["jitter_p50_us"],
             "jitter_p99_us": realtime["jitter_p99_us"],
             "jitter_max_us": realtime["jitter_max_us"],

@@ -380,6 +380,11 @@ class RunSession:
 
         opts = self.options
         self.bus_session = BusSession(opts.bus)
+        if not self.bus_session.spec.crosses_processes:
+            raise ConfigError(
+                f"--bus {opts.bus}: python-can's virtual bus lives inside one process and "
+                f"the run's nodes are processes; use --bus remote (or socketcan:vcan0)"
+            )
         spec = str(self.bus_session.spec)
         self._message(logging.INFO, f"bus {spec} ({self.bus_session.reason})")
         # The orchestrator's member first: a bus that cannot be opened fails here, before
@@ -466,6 +471,9 @@ class RunSession:
             },
         )
         self.recorder = Recorder(out, info, rerun=opts.rerun)  # type: ignore[arg-type]
+        url = getattr(self.recorder.rerun, "viewer_url", None)
+        if url:
+            self._message(logging.INFO, f"Rerun web viewer (127.0.0.1 only): {url}")
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> SessionResult:

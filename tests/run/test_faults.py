@@ -85,3 +85,9 @@ def test_bad_input_is_exit_2_on_one_line(tmp_path):
     assert cli.proc.returncode == 2
     assert "unknown controller 'nonsense'" in cli.err_text
     assert "Traceback" not in cli.err_text
+
+
+def test_the_in_process_virtual_bus_is_refused(tmp_path):
+    cli = run_cli(["run", "paper-a", "--bus", "virtual:x", "--out", str(tmp_path / "x")])
+    assert cli.proc.returncode == 2
+    assert "use --bus remote" in cli.err_text and "Traceback" not in cli.err_text
