@@ -226,11 +226,54 @@ class RunLog:
         self._classes: dict[int, Any] = {}
         self.message_count = 0
         self.last_log_time_ns = 0
+        self._messages_read = False
 
     # ------------------------------------------------------------------ reading
+    def _read_index(self) -> bool:
+        """Metadata, attachments and channels from the summary (no messages): True if done.
+
+        A log without a summary (truncated) returns False; read it front to back then.
+        """
+        from mcap.reader import SeekingReader
+
+        try:
+            with open(self.path, "rb") as fh:
+                if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                    return False
+                fh.seek(0)
+                reader = SeekingReader(fh)
+                summary = reader.get_summary()
+                if summary is None:
+                    return False
+                header = reader.get_header()
+                metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+                attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+        except Exception:  # no footer, a damaged summary …: the front-to-back pass decides
+            return False
+        self.library = header.library
+        self.metadata = metadata
+        self.attachments = attachments
+        for sid, schema in summary.schemas.items():
+            self._schemas[sid] = (schema.name, schema.encoding, schema.data)
+        for channel in summary.channels.values():
+            self._channel(channel)
+        if summary.statistics is not None:
+            self.message_count = summary.statistics.message_count
+            self.last_log_time_ns = summary.statistics.message_end_time
+        self._check()
+        return True
+
+    def _ensure_messages(self) -> None:
+        if not self._messages_read:
+            self._read()
+
     def _read(self) -> None:
         from mcap import records as r
         from mcap.stream_reader import StreamReader
+
+        self._messages_read = True
+        self.message_count = 0
+        self.last_log_time_ns = 0
 
         try:
             fh = open(self.path, "rb")  # noqa: SIM115 - closed below, after the generator
@@ -311,6 +354,7 @@ class RunLog:
     # ------------------------------------------------------------------ topics
     def has(self, topic: str) -> bool:
         """Whether the log holds at least one message on ``topic``."""
+        self._ensure_messages()
         return any(c.topic == topic and self._raw.get(c.id) for c in self._by_id.values())
 
     def table(self, topic: str) -> Table:
@@ -324,6 +368,7 @@ class RunLog:
         cached = self._tables.get(topic)
         if cached is not None:
             return cached
+        self._ensure_messages()
         ids = [c.id for c in self._by_id.values() if c.topic == topic]
         if not ids:
             raise LogFormatError(
@@ -362,6 +407,7 @@ class RunLog:
 
     def raw_messages(self, topic: str) -> tuple[np.ndarray, np.ndarray, list[bytes]]:
         """(log_time_ns, publish_time_ns, payloads) of ``topic``, undecoded, file order."""
+        self._ensure_messages()
         logs: list[int] = []
         pubs: list[int] = []
         data: list[bytes] = []
@@ -601,8 +647,12 @@ def find_logs(paths: Sequence[str | Path]) -> list[Path]:
     return out
 
 
-def open_log(path: str | Path) -> RunLog:
+def open_log(path: str | Path, *, lazy: bool = False) -> RunLog:
     """Read a drillbench log (a ``.mcap`` file, or a run folder holding ``run.mcap``).
+
+    ``lazy=True`` reads only the metadata, attachments and channels from the summary of
+    a finished log (milliseconds), and the messages on first use; a log without a
+    summary is read at once.
 
     Raises
     ------
@@ -611,7 +661,8 @@ def open_log(path: str | Path) -> RunLog:
         unreadable.  A truncated log is not an error: see :attr:`RunLog.warnings`.
     """
     log = RunLog(resolve_log_path(path))
-    log._read()
+    if not (lazy and log._read_index()):
+        log._read()
     return log
 
 
