@@ -22,7 +22,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("bench.run_cmd", "HIL session: plant and controller processes on the bus, recorded"),
     "perf": ("bench.perf_cmd", "benchmarks (real-time factors, compute times, bus load)"),
     "compare": ("bench.compare_cmd", "every controller on every scenario: metrics table, figures"),
-    "doctor": ("bench.doctor_cmd", "which CAN bus auto picks and why, vcan set-up, versions"),
+    "doctor": (
+        "bench.doctor_cmd",
+        "which CAN bus auto picks and why, vcan set-up, realtime jitter, versions",
+    ),
     "replay": ("bench.replay_cmd", "a recorded run's frames back on a bus, or a law on its inputs"),
     "review": ("bench.review_cmd", "recorded runs in the Rerun viewer, several overlaid"),
     "export": ("bench.export_cmd", "a recorded run's per-step table as CSV or Parquet"),
