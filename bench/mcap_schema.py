@@ -432,9 +432,11 @@ def controller_io_schema() -> MessageSchema:
         numbered(kinds),
         comment="Control step k as the controller saw it: t_s = t_k; omega_td_rad_s, tau_td_nm, "
         "tau_motor_nm (applied over the previous step) the measurement after the link's "
-        "measurement path; omega_dh_rad_s, disturbance_nm the truth fields (NaN for laws "
-        "that do not get them); torque_nm the command it sent (the law's output, clamped to "
-        "TORQUE_CMD's range by a controller node on a bus), before the command path.",
+        "measurement path; omega_dh_rad_s, disturbance_nm the truth fields as received (NaN "
+        "without PLANT_TRUTH, and in simulate for a law that does not get them; a node gives "
+        "a surface-only law NaN in their place); torque_nm the command it sent (the law's "
+        "output, clamped to TORQUE_CMD's range by a controller node on a bus), before the "
+        "command path.",
     )
 
 

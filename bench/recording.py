@@ -167,7 +167,9 @@ class ControllerIO(NamedTuple):
         The measurement: top-drive speed, rad/s; pipe torque at the top, N·m; motor
         torque applied over the previous step, N·m.
     omega_dh_rad_s, disturbance_nm : float
-        The truth fields, rad/s and N·m (NaN for laws that do not get them).
+        The truth fields as the controller received them, rad/s and N·m (NaN without
+        PLANT_TRUTH; on a bus the node receives it whatever the law needs, and gives a
+        surface-only law NaN in their place).
     torque_nm : float
         The command sent, N·m: the law's output (a controller node on a bus clamps it to
         TORQUE_CMD's range), before the command path.
