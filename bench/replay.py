@@ -22,10 +22,12 @@ A control law (:func:`replay_controller`)
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import tempfile
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,6 +93,34 @@ class RecordedFrames:
 
     def __len__(self) -> int:
         return len(self.messages)
+
+    def window(self, start_s: float, end_s: float) -> RecordedFrames:
+        """The frames with ``start_s <= t < end_s`` (s from the first frame), from 0 again."""
+        lo, hi = np.searchsorted(self.t_ns, [round(start_s * NS_PER_S), round(end_s * NS_PER_S)])
+        t = self.t_ns[lo:hi]
+        return RecordedFrames(
+            t - (t[0] if len(t) else 0), self.messages[lo:hi], self.names[lo:hi], self.period_ns
+        )
+
+
+@contextlib.contextmanager
+def realtime_priority(enabled: bool = True) -> Iterator[str]:
+    """SCHED_FIFO for this process inside the block (where allowed), restored after it.
+
+    Yields the notice of :func:`drivers.clocks.try_realtime_priority`.
+    """
+    from drivers.clocks import try_realtime_priority
+
+    if not enabled or not hasattr(os, "sched_getscheduler"):
+        yield "normal priority"
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    notice = try_realtime_priority()
+    try:
+        yield notice
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
 
 
 def dbc_names(log: RunLog) -> dict[int, str]:

@@ -81,9 +81,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _frames(args: argparse.Namespace, log: RunLog) -> int:
-    from bench.replay import FramePlayer, recorded_frames
+    from bench.replay import FramePlayer, realtime_priority, recorded_frames
     from drivers.bus import BusSession
-    from drivers.clocks import try_realtime_priority
 
     if args.overrides or args.expect_identical or args.csv or args.json:
         raise ConfigError("--set, --expect-identical, --csv and --json go with --controller")
@@ -97,13 +96,13 @@ def _frames(args: argparse.Namespace, log: RunLog) -> int:
         try:
             player = FramePlayer(bus, frames, speed=args.speed, loops=None if args.loop else 1)
             # after the bus session: a loopback server it starts must not inherit SCHED_FIFO
-            notice = try_realtime_priority()
-            print(
-                f"replaying {len(frames)} frames ({span:.1f} s at {args.speed:g}×"
-                f"{', looping' if args.loop else ''}) on {session.spec}; {notice}",
-                file=sys.stderr,
-            )
-            stats = player.play()
+            with realtime_priority() as notice:
+                print(
+                    f"replaying {len(frames)} frames ({span:.1f} s at {args.speed:g}×"
+                    f"{', looping' if args.loop else ''}) on {session.spec}; {notice}",
+                    file=sys.stderr,
+                )
+                stats = player.play()
         finally:
             bus.shutdown()
     print(
