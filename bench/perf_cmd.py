@@ -22,6 +22,8 @@ BENCHMARKS: dict[str, str] = {
     "can-load": "bench.perf_can:bus_load_rows",
     "recording": "bench.perf_recording:run",
     "run": "bench.perf_run:run",
+    "review": "bench.perf_review:run",
+    "replay": "bench.perf_review:replay_rows",
 }
 
 
