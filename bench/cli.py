@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "which CAN bus auto picks and why, vcan set-up, realtime jitter, versions",
     ),
     "replay": ("bench.replay_cmd", "a recorded run's frames back on a bus, or a law on its inputs"),
+    "campaign": ("bench.campaign_cmd", "pass/fail test matrix: verdicts, JUnit, parallel workers"),
     "review": ("bench.review_cmd", "recorded runs in the Rerun viewer, several overlaid"),
     "export": ("bench.export_cmd", "a recorded run's per-step table as CSV or Parquet"),
     "report": ("bench.report_cmd", "figures and a markdown page for recorded runs and campaigns"),

@@ -1,0 +1,1 @@
+"""Built-in campaigns (package data): ``drillbench campaign paper`` and ``latency``."""
