@@ -74,31 +74,39 @@ def run(args: argparse.Namespace) -> list[dict]:
         None,
     )
     torque = 20000.0
-    rtf_friction = _plant_rtf(scenario.string, cells, sim_s, torque)
+    # The grid rounds to whole cells per step: 500 asked gives 459 cells (dt = 2.5 ms);
+    # the next finer grid (dt = 2 ms) has 573.  Both bracket the paper's 500.
+    rows = []
+    for wanted in (cells, 573):
+        plant = DrillStringPlant(scenario.string, 0.01, wanted)
+        rtf = _plant_rtf(scenario.string, wanted, sim_s, torque)
+        rows.append(
+            {
+                "case": "plant paper-c, friction on",
+                "cells": plant.grid.total_cells,
+                "sim_s": sim_s,
+                "realtime_factor": rtf,
+            }
+        )
     rtf_free = _plant_rtf(frictionless, cells, sim_s, 5000.0)
-    ivp_s = min(sim_s, 5.0)
-    rtf_ivp = _solve_ivp_rtf(frictionless, cells, ivp_s, 5000.0)
-    plant = DrillStringPlant(scenario.string, 0.01, cells)
-    return [
-        {
-            "case": "plant paper-c, friction on",
-            "cells": plant.grid.total_cells,
-            "sim_s": sim_s,
-            "realtime_factor": rtf_friction,
-            "vs_solve_ivp": rtf_friction / rtf_ivp,
-        },
+    rows.append(
         {
             "case": "plant paper-c, frictionless",
-            "cells": plant.grid.total_cells,
+            "cells": DrillStringPlant(frictionless, 0.01, cells).grid.total_cells,
             "sim_s": sim_s,
             "realtime_factor": rtf_free,
-            "vs_solve_ivp": rtf_free / rtf_ivp,
-        },
+        }
+    )
+    ivp_s = min(sim_s, 5.0)
+    rtf_ivp = _solve_ivp_rtf(frictionless, cells, ivp_s, 5000.0)
+    rows.append(
         {
             "case": "solve_ivp RK45 method of lines, frictionless",
             "cells": cells,
             "sim_s": ivp_s,
             "realtime_factor": rtf_ivp,
-            "vs_solve_ivp": 1.0,
-        },
-    ]
+        }
+    )
+    for row in rows:
+        row["vs_solve_ivp"] = row["realtime_factor"] / rtf_ivp
+    return rows
