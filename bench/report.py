@@ -4,19 +4,22 @@ Inputs (:func:`collect_runs`), any mix of:
 
 * a log (``run.mcap``) or a run folder (``logs/<run>/``);
 * a folder of logs (every ``.mcap`` below it);
-* a campaign output folder (issue 8): ``summary.json`` next to one log per case.  The
-  reader's contract, which the campaign executor writes::
+* a campaign output folder (issue 8, :mod:`bench.campaign_results`): ``summary.json``
+  next to one log per case.  What this reader takes from it::
 
-      {"name": "latency",
-       "cases": [{"id": "…",                       # any string, unique
-                  "case": {"scenario": "paper-b", "controller": "mid",
-                           "latency_ms": 20, "torque_lsb_nm": 10, …},   # the matrix point
-                  "verdict": "pass" | "fail" | "expected_fail" | "unexpected_pass" | "error",
+      {"campaign": {"heatmaps": [{"x": "latency_ms", "y": "torque_lsb_nm",
+                                  "metric": "rmse_rpm", "panel": "controller"}]},  # optional
+       "cases": [{"params": {"latency_ms": 20, "torque_lsb_nm": 10, …},  # the matrix point
+                  "scenario": "paper-b", "controller": "mid",          # or in params
+                  "disturbance_rejection": false,
+                  "verdict": "pass" | "fail" | "xfail" | "xpass" | "error" | null,
+                  "status": "completed" | "not_run" | …,
                   "metrics": {…DESIGN.md §6…},
-                  "log": "cases/<id>/run.mcap"}]}  # relative to the folder; optional
+                  "log": "cases/<id>/run.mcap"}]}      # relative to the folder; optional
 
-  ``params`` is accepted for ``case``.  A case whose log is missing still counts (its
-  metrics from the summary); a log without a case in the summary is a plain run.
+  (``case`` is accepted for ``params``.)  A case whose log is missing still counts, with
+  the summary's metrics; a log in the folder that no case names is a plain run.  The
+  campaign's ``heatmaps`` are drawn; without them, latency × quantisation.
 
 For a run without a campaign, ``latency_ms`` and ``torque_lsb_nm`` are read off the link
 recorded in the log (command path), so a folder of plain runs that vary them draws the
@@ -55,8 +58,9 @@ from bench.errors import ConfigError, LogFormatError
 from bench.logread import MCAP_FILE, RunLog, open_log
 
 CAMPAIGN_SUMMARY = "summary.json"
-#: Verdicts that count as meeting the specification.
-PASSING = ("pass", "passed", "expected_fail", "xfail")
+#: Verdicts of a case that met its criteria (an expected failure did not: for the
+#: robustness map and the latency tolerance a case counts by what the law did).
+PASSING = ("pass", "passed", "xpass")
 
 #: Radar axes: (metric key, label, lower is better).
 RADAR_AXES = (
@@ -170,7 +174,9 @@ def _from_log(path: Path, warnings: list[str]) -> ReportRun:
     )
 
 
-def _campaign(folder: Path, warnings: list[str]) -> tuple[list[ReportRun], set[Path]]:
+def _campaign(
+    folder: Path, warnings: list[str]
+) -> tuple[list[ReportRun], set[Path], list[HeatmapSpec]]:
     path = folder / CAMPAIGN_SUMMARY
     try:
         summary = json.loads(path.read_text())
@@ -195,34 +201,48 @@ def _campaign(folder: Path, warnings: list[str]) -> tuple[list[ReportRun], set[P
             if log_path is not None:
                 warnings.append(f"{path}: cases[{i}]: log {rel} not found; metrics only")
             metrics = dict(entry.get("metrics") or {})
+            name = entry.get("controller", point.get("controller", metrics.get("controller", "?")))
+            dr = entry.get("disturbance_rejection", point.get("disturbance_rejection"))
             run = ReportRun(
-                str(point.get("scenario", metrics.get("scenario", "?"))),
-                str(point.get("controller", metrics.get("controller", "?"))),
+                str(entry.get("scenario", point.get("scenario", metrics.get("scenario", "?")))),
+                str(name) + (" + DR" if dr else ""),
                 metrics,
             )
-            run.status = "no log"
+            run.status = str(entry.get("status") or "no log")
         if entry.get("metrics") and not run.metrics:
             run.metrics = dict(entry["metrics"])
         for key, attr in (("latency_ms", "latency_ms"), ("torque_lsb_nm", "torque_lsb_nm")):
             if _known(point.get(key)):
                 setattr(run, attr, float(point[key]))
         run.case = point
-        verdict = entry.get("verdict", entry.get("status"))
+        verdict = entry.get("verdict") or entry.get("status")  # not run: no verdict
         run.verdict = str(verdict) if verdict is not None else None
         runs.append(run)
-    return runs, used
+    campaign = summary.get("campaign") if isinstance(summary.get("campaign"), Mapping) else {}
+    specs = []
+    for i, h in enumerate(campaign.get("heatmaps") or []):
+        try:
+            specs.append(HeatmapSpec(str(h["x"]), str(h["y"]), str(h["metric"]), h.get("panel")))
+        except (KeyError, TypeError) as err:
+            raise ConfigError(f"{path}: campaign.heatmaps[{i}]: needs x, y and metric") from err
+    return runs, used, specs
 
 
-def collect_runs(paths: Sequence[str | Path]) -> tuple[list[ReportRun], list[str]]:
-    """Every run named by ``paths`` (see the module docstring) and the warnings met."""
+def collect_runs(
+    paths: Sequence[str | Path],
+) -> tuple[list[ReportRun], list[str], list[HeatmapSpec]]:
+    """Every run named by ``paths`` (see the module docstring), the warnings met, and the
+    heat maps the campaigns among them declare."""
     from bench.logread import find_logs
 
     warnings: list[str] = []
     runs: list[ReportRun] = []
+    specs: list[HeatmapSpec] = []
     for item in paths:
         p = Path(item)
         if p.is_dir() and (p / CAMPAIGN_SUMMARY).is_file():
-            found, used = _campaign(p, warnings)
+            found, used, declared = _campaign(p, warnings)
+            specs += [s for s in declared if s not in specs]
             runs += found
             rest = [q for q in sorted(p.rglob("*.mcap")) if q.resolve() not in used]
             runs += [_from_log(q, warnings) for q in rest]
@@ -230,7 +250,7 @@ def collect_runs(paths: Sequence[str | Path]) -> tuple[list[ReportRun], list[str
             runs += [_from_log(q, warnings) for q in find_logs([p])]
     if not runs:
         raise ConfigError("report: no runs found")
-    return runs, warnings
+    return runs, warnings, specs
 
 
 # =========================================================================== figures
@@ -391,72 +411,150 @@ def _radar_scores(table: np.ndarray, lower_better: Sequence[bool]) -> np.ndarray
     return scores
 
 
+@dataclass(frozen=True)
+class HeatmapSpec:
+    """A heat map: ``metric`` over ``x`` × ``y`` (case keys), one panel per ``panel`` value.
+
+    The keys are those of a campaign's matrix (``latency_ms``, ``torque_lsb_nm``, any
+    dotted scenario path) or ``scenario``/``controller``; a campaign's ``report.heatmaps``
+    become these, and without one the latency × quantisation map is drawn.
+    """
+
+    x: str = "latency_ms"
+    y: str = "torque_lsb_nm"
+    metric: str = "residual_osc_rpm"
+    panel: str | None = "controller"
+
+    @property
+    def is_default(self) -> bool:
+        """The latency × quantisation map (``heatmap_<scenario>.png``)."""
+        return (self.x, self.y, self.panel) == ("latency_ms", "torque_lsb_nm", "controller")
+
+    def file_name(self, scenario: str) -> str:
+        """``heatmap_<scenario>.png``, or with the axes and metric for other maps."""
+        if self.is_default:
+            return f"heatmap_{_slug(scenario)}.png"
+        return f"heatmap_{_slug(scenario)}_{_slug(self.metric)}_{_slug(self.x)}_{_slug(self.y)}.png"
+
+
+def _axis_value(r: ReportRun, key: str | None) -> Any:
+    if key is None:
+        return ""
+    if key == "latency_ms":
+        return r.latency_ms if _known(r.latency_ms) else None
+    if key == "torque_lsb_nm":
+        return r.torque_lsb_nm if _known(r.torque_lsb_nm) else None
+    if key in ("scenario", "controller"):
+        return getattr(r, key)
+    value = r.case.get(key)
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def _ordered(values: set) -> list:
+    return sorted(
+        values, key=lambda v: (isinstance(v, str), v if not isinstance(v, str) else 0, str(v))
+    )
+
+
+def _tick(value: Any) -> str:
+    return (
+        f"{value:g}"
+        if isinstance(value, int | float) and not isinstance(value, bool)
+        else str(value)
+    )
+
+
+_AXIS_LABELS = {"latency_ms": "command latency (ms)", "torque_lsb_nm": "torque quantisation (N·m)"}
+
+
 def heatmap_figures(
-    runs: Sequence[ReportRun], out: Path, metric: str = "residual_osc_rpm"
-) -> dict[str, Path]:
-    """``heatmap_<scenario>.png`` where the runs vary both latency and torque quantisation."""
+    runs: Sequence[ReportRun], out: Path, specs: Sequence[HeatmapSpec] = (HeatmapSpec(),)
+) -> dict[tuple[str, HeatmapSpec], Path]:
+    """One PNG per scenario and spec whose runs vary both ``x`` and ``y``."""
     plt = _pyplot()
     figures = {}
-    for scenario in sorted({r.scenario for r in runs}):
-        here = [
-            r
-            for r in runs
-            if r.scenario == scenario and _known(r.latency_ms) and _known(r.torque_lsb_nm)
-        ]
-        latencies = sorted({r.latency_ms for r in here})
-        lsbs = sorted({r.torque_lsb_nm for r in here})
-        if len(latencies) < 2 or len(lsbs) < 2:
-            continue
-        # the controllers whose runs cover the grid (not a lone nominal run)
-        names = sorted(
-            name
-            for name in {r.controller for r in here}
-            if len({r.latency_ms for r in here if r.controller == name}) > 1
-            and len({r.torque_lsb_nm for r in here if r.controller == name}) > 1
-        )
-        if not names:
-            continue
-        fig, axes = plt.subplots(
-            1, len(names), figsize=(4.2 * len(names) + 1.2, 3.8), squeeze=False
-        )
-        grids = {}
-        for name in names:
-            grid = np.full((len(lsbs), len(latencies)), np.nan)
-            failed = np.zeros_like(grid, dtype=bool)
-            for r in here:
-                if r.controller != name:
-                    continue
-                i, j = lsbs.index(r.torque_lsb_nm), latencies.index(r.latency_ms)
-                v = r.metrics.get(metric)
-                grid[i, j] = math.inf if v is None else float(v)
-                failed[i, j] = not _passes(r)
-            grids[name] = (grid, failed)
-        finite = np.concatenate([g[np.isfinite(g)] for g, _f in grids.values()])
-        vmax = float(finite.max()) if len(finite) else 1.0
-        image = None
-        for ax, name in zip(axes[0], names, strict=True):
-            grid, failed = grids[name]
-            shown = np.where(np.isinf(grid), vmax, grid)
-            image = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", vmin=0,
-                              vmax=vmax or 1.0)  # fmt: skip
-            for i in range(len(lsbs)):
-                for j in range(len(latencies)):
-                    v = grid[i, j]
-                    text = "–" if np.isnan(v) else "∞" if np.isinf(v) else f"{v:.3g}"
-                    if failed[i, j] and not np.isnan(v):
-                        text += "\n✗"
-                    ax.text(j, i, text, ha="center", va="center", fontsize=7, color="w")
-            ax.set_xticks(range(len(latencies)), [f"{x:g}" for x in latencies])
-            ax.set_yticks(range(len(lsbs)), [f"{x:g}" for x in lsbs])
-            ax.set_xlabel("command latency (ms)")
-            ax.set_title(name, fontsize=10)
-        axes[0][0].set_ylabel("torque quantisation (N·m)")
-        if image is not None:
-            fig.colorbar(image, ax=list(axes[0]), label=metric, shrink=0.9)
-        fig.suptitle(f"{scenario}: {metric} over latency × quantisation (✗ failed)")
-        path = out / f"heatmap_{_slug(scenario)}.png"
-        figures[scenario] = _save(fig, path)
+    for spec in specs:
+        for scenario in sorted({r.scenario for r in runs}):
+            here = [
+                r
+                for r in runs
+                if r.scenario == scenario
+                and _axis_value(r, spec.x) is not None
+                and _axis_value(r, spec.y) is not None
+            ]
+            xs = _ordered({_axis_value(r, spec.x) for r in here})
+            ys = _ordered({_axis_value(r, spec.y) for r in here})
+            if len(xs) < 2 or len(ys) < 2:
+                continue
+            # the panels whose runs cover the grid (not a lone nominal run)
+            panels = _ordered(
+                {
+                    name
+                    for name in {_axis_value(r, spec.panel) for r in here}
+                    if len(
+                        {_axis_value(r, spec.x) for r in here if _axis_value(r, spec.panel) == name}
+                    )
+                    > 1
+                    and len(
+                        {_axis_value(r, spec.y) for r in here if _axis_value(r, spec.panel) == name}
+                    )
+                    > 1
+                }
+            )
+            if not panels:
+                continue
+            figures[(scenario, spec)] = _heatmap(plt, here, spec, scenario, xs, ys, panels, out)
     return figures
+
+
+def _heatmap(
+    plt: Any,
+    runs: Sequence[ReportRun],
+    spec: HeatmapSpec,
+    scenario: str,
+    xs: list,
+    ys: list,
+    panels: list,
+    out: Path,
+) -> Path:
+    """Draw one heat map: a panel per ``panels`` value, ``spec.metric`` over xs × ys."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels) + 1.2, 3.8), squeeze=False)
+    grids = {}
+    for name in panels:
+        grid = np.full((len(ys), len(xs)), np.nan)
+        failed = np.zeros_like(grid, dtype=bool)
+        for r in runs:
+            if _axis_value(r, spec.panel) != name:
+                continue
+            i, j = ys.index(_axis_value(r, spec.y)), xs.index(_axis_value(r, spec.x))
+            v = r.metrics.get(spec.metric, math.nan)  # missing: no metrics (an error)
+            grid[i, j] = math.inf if v is None else float(v)  # None: never (settled …)
+            failed[i, j] = not _passes(r)
+        grids[name] = (grid, failed)
+    finite = np.concatenate([g[np.isfinite(g)] for g, _f in grids.values()])
+    vmax = float(finite.max()) if len(finite) else 1.0
+    image = None
+    for ax, name in zip(axes[0], panels, strict=True):
+        grid, failed = grids[name]
+        shown = np.where(np.isinf(grid), vmax, grid)
+        image = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", vmin=0,
+                          vmax=vmax or 1.0)  # fmt: skip
+        for i in range(len(ys)):
+            for j in range(len(xs)):
+                v = grid[i, j]
+                text = "–" if np.isnan(v) else "∞" if np.isinf(v) else f"{v:.3g}"
+                if failed[i, j]:
+                    text += "\n✗"
+                ax.text(j, i, text, ha="center", va="center", fontsize=7, color="w")
+        ax.set_xticks(range(len(xs)), [_tick(x) for x in xs])
+        ax.set_yticks(range(len(ys)), [_tick(y) for y in ys])
+        ax.set_xlabel(_AXIS_LABELS.get(spec.x, spec.x))
+        ax.set_title(_tick(name) if spec.panel else scenario, fontsize=10)
+    axes[0][0].set_ylabel(_AXIS_LABELS.get(spec.y, spec.y))
+    if image is not None:
+        fig.colorbar(image, ax=list(axes[0]), label=spec.metric, shrink=0.9)
+    fig.suptitle(f"{scenario}: {spec.metric} over {spec.x} × {spec.y} (✗ failed)")
+    return _save(fig, out / spec.file_name(scenario))
 
 
 # =========================================================================== the page
@@ -521,10 +619,10 @@ def make_report(
     from bench.output import write_json
 
     out = Path(out)
-    runs, warnings = collect_runs(paths)
+    runs, warnings, specs = collect_runs(paths)
     speeds = speed_figures(runs, out)
     radar = radar_figure(runs, out)
-    heat = heatmap_figures(runs, out, heatmap_metric)
+    heat = heatmap_figures(runs, out, specs or [HeatmapSpec(metric=heatmap_metric)])
     rows = metrics_rows(runs)
     metrics_path = out / "metrics.json"
     write_json(metrics_path, {"runs": rows})
@@ -557,9 +655,10 @@ def make_report(
             "",
         ]
     if heat:
-        lines += ["## Robustness: latency × torque quantisation", ""]
-        for scenario, path in heat.items():
-            lines += [f"### {scenario}", "", f"![{scenario}: {heatmap_metric}]({path.name})", ""]
+        lines += ["## Robustness maps", ""]
+        for (scenario, spec), path in heat.items():
+            title = f"{scenario}: {spec.metric} over {spec.x} × {spec.y}"
+            lines += [f"### {title}", "", f"![{title}]({path.name})", ""]
     if warnings:
         lines += ["## Warnings", "", *[f"* {w}" for w in warnings], ""]
     md = out / "report.md"

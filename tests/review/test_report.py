@@ -136,3 +136,49 @@ def test_latency_tolerance_is_the_last_latency_before_the_first_failure(verdicts
     ]
     got = latency_tolerance(runs)[("s", "c")]
     assert (math.isnan(got) and expect is None) or got == expect
+
+
+def test_a_campaign_summary_as_the_campaign_writes_it(logs, tmp_path):
+    """bench.campaign_results' layout: params, scenario/controller at the top, verdicts
+    xfail/xpass/null, the campaign's own heat maps (here two)."""
+    folder = tmp_path / "out"
+    cases = []
+    for name in ("ztorque", "softtorque"):
+        for latency in (0, 40):
+            for lsb in (0, 50):
+                record = {
+                    "id": f"{name}-{latency}-{lsb}",
+                    "params": {"latency_ms": latency, "torque_lsb_nm": lsb},
+                    "scenario": "paper-b",
+                    "controller": name,
+                    "disturbance_rejection": name == "softtorque",
+                    "status": "completed",
+                    "verdict": "xfail" if latency and name == "ztorque" else "pass",
+                    "metrics": {"rmse_rpm": 1.0 + latency / 10, "residual_osc_rpm": 0.1,
+                                "settling_time_s": None},
+                }  # fmt: skip
+                cases.append(record)
+    cases[-1].update(status="not_run", verdict=None, metrics=None)
+    cases[0].update(verdict="xpass")
+    summary = {
+        "format": "drillbench.campaign/1",
+        "campaign": {"name": "latency", "heatmaps": [
+            {"x": "latency_ms", "y": "torque_lsb_nm", "metric": "rmse_rpm", "panel": "controller"},
+            {"x": "latency_ms", "y": "controller", "metric": "rmse_rpm", "panel": None}]},
+        "cases": cases,
+    }  # fmt: skip
+    folder.mkdir()
+    (folder / "summary.json").write_text(json.dumps(summary))
+    out = tmp_path / "report"
+    assert main(["report", str(folder), "--out", str(out)]) == 0
+    pngs = sorted(p.name for p in out.glob("heatmap_*.png"))
+    assert pngs == ["heatmap_paper-b.png", "heatmap_paper-b_rmse_rpm_latency_ms_controller.png"]
+    for png in out.glob("*.png"):
+        _png_ok(png)
+    data = json.loads((out / "metrics.json").read_text())["runs"]
+    assert {r["controller"] for r in data} == {"ztorque", "softtorque + DR"}
+    assert [r["verdict"] for r in data][:2] == ["xpass", "pass"]
+    assert data[-1]["verdict"] == "not_run"
+    md = (out / "report.md").read_text()
+    # the criteria decide: xpass met them, xfail did not (whatever was expected)
+    assert "* paper-b, ztorque: 0 ms" in md and "* paper-b, softtorque + DR: 40 ms" in md
