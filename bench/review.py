@@ -17,7 +17,9 @@ Two ways to get there, measured side by side by ``drillbench perf review``:
 ``mcap``
     Rerun's own MCAP loader (``rerun.chunk.McapReader``, in Rust) decodes the protobuf
     messages into one struct component per topic (``drillbench.PlantTruth:message``),
-    and lenses (``DeriveLens`` + ``Selector``) map fields to the same series.
+    and lenses (``DeriveLens`` + ``Selector``) map fields to the same series.  Its
+    rows also carry the loader's ``message_log_time`` and ``message_publish_time``
+    timelines (the former is the wall time of a realtime log, in place of ``wall_time``).
 """
 
 from __future__ import annotations
@@ -371,7 +373,10 @@ def send_log_mcap(rec: Any, log_path: Path, ref: RunRef, *, recover: bool = True
         include_topic_regex=[f"^{re.escape(t)}$" for t in topics],
         recover=recover,
     )
-    for entity, names, _fields, _scale in (*PLANT_SERIES, *BUS_SERIES):
+    present = {c.topic for c in reader.info().channels if c.message_count}
+    styled = [*(PLANT_SERIES if TOPICS["plant"] in present else ())]
+    styled += [*(BUS_SERIES if TOPICS["bus"] in present else ())]
+    for entity, names, _fields, _scale in styled:
         _style(rec, ref, entity, names)
     if internals:
         _style(rec, ref, "controller", internals)
