@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.errors import ConfigError, LogFormatError
+from bench.errors import LogFormatError
 from bench.recording import LOG_FORMAT_VERSION, MCAP_FILE, TOPICS
 
 #: The 8 bytes every MCAP file starts with.
@@ -507,7 +507,14 @@ class RunLog:
 
         The survey and other files attached to the log are written next to a copy of the
         recorded scenario in a temporary folder, so the scenario resolves them there
-        whichever machine and bus recorded it.
+        whichever machine and bus recorded it (the folder is gone afterwards: the
+        scenario's ``survey_path`` names a file that no longer exists).
+
+        Raises
+        ------
+        ConfigError
+            An override is bad, or the recorded scenario does not validate here (names
+            the key).
         """
         from bench.config import apply_override, build_scenario
 
@@ -526,10 +533,7 @@ class RunLog:
                     target = base / survey
                     target.parent.mkdir(parents=True, exist_ok=True)
                     target.write_bytes(self.attachments[name])
-            try:
-                return build_scenario(doc, str(base / "scenario.resolved.yaml"), label=label)
-            except ConfigError as err:
-                raise ConfigError(f"{err}") from err
+            return build_scenario(doc, str(base / "scenario.resolved.yaml"), label=label)
 
     # ------------------------------------------------------------------ the run's table
     def run_result(self) -> Any:
