@@ -166,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(chosen)} of {len(cases)} cases")
         return 0
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-    executor = make_executor(args.executor, workers, args.scheduler)
+    executor = make_executor(args.executor, workers, args.scheduler, campaign.defaults.bus)
     out: Path = args.out or _default_out(campaign.name, args.resume)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -185,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
         f"campaign {campaign.name}: {len(chosen)} cases"
         + (f" of {len(cases)}" if len(chosen) != len(cases) else "")
         + f" ({len(previous)} resumed), {args.executor} executor, "
-        + (f"scheduler {args.scheduler}" if args.scheduler else f"{workers} workers")
+        + (f"scheduler {args.scheduler}" if args.scheduler else f"{workers} worker(s)")
         + f", bus {campaign.defaults.bus} → {out}"
     )
     for case in chosen:

@@ -52,6 +52,10 @@ logger = logging.getLogger(__name__)
 EXECUTORS = ("local", "dask")
 #: Node offsets a shared bus holds (frame ids + 0..15): at most this many slots on one.
 MAX_SHARED_SLOTS = 16
+_DASK_SHARED = (
+    "--executor dask: cases on a shared bus (socketcan) need the local executor "
+    "(node offsets per worker slot); use bus: virtual or remote"
+)
 #: Wall time between two ``on_tick`` calls, s.
 TICK_S = 0.5
 
@@ -81,6 +85,20 @@ def _signals_held() -> Iterator[None]:
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored within the block (main thread only; elsewhere a no-op)."""
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 class LocalExecutor:
@@ -220,16 +238,20 @@ class DaskExecutor:
                     f"--scheduler {self.scheduler}: cannot reach the dask scheduler: {err}"
                 ) from err
             return self.client
-        self.cluster = LocalCluster(
-            n_workers=self.workers,
-            threads_per_worker=1,  # one case per worker process at a time
-            processes=True,
-            host="127.0.0.1",
-            scheduler_port=0,
-            dashboard_address=None,  # no dashboard: nothing listens but the loopback RPC
-            worker_dashboard_address=None,
-            silence_logs=logging.WARNING,
-        )
+        # The worker processes are spawned with SIGINT ignored (inherited across exec):
+        # a terminal's Ctrl-C reaches the whole process group, and the workers must not
+        # die mid-task with a traceback each: this process closes the cluster instead.
+        with _sigint_ignored():
+            self.cluster = LocalCluster(
+                n_workers=self.workers,
+                threads_per_worker=1,  # one case per worker process at a time
+                processes=True,
+                host="127.0.0.1",
+                scheduler_port=0,
+                dashboard_address=None,  # no dashboard: nothing listens but the loopback RPC
+                worker_dashboard_address=None,
+                silence_logs=logging.WARNING,
+            )
         try:
             self.client = Client(self.cluster)
         except BaseException:
@@ -240,7 +262,12 @@ class DaskExecutor:
 
     def close(self) -> None:
         """Close the client and, if it is ours, the cluster."""
-        with _signals_held():
+        # closing retires the workers: dask warns about the tasks they held
+        quiet = logging.getLogger("distributed")
+        level = quiet.level
+        quiet.setLevel(logging.ERROR)
+        with _signals_held(), contextlib.ExitStack() as stack:
+            stack.callback(quiet.setLevel, level)
             try:
                 if self.client is not None:
                     self.client.close()
@@ -265,10 +292,7 @@ class DaskExecutor:
         from distributed import as_completed
 
         if any(shared_bus(j.case.spec.bus) for j in jobs):
-            raise ConfigError(
-                "--executor dask: cases on a shared bus (socketcan) need the local executor "
-                "(node offsets per worker slot); use bus: virtual or remote"
-            )
+            raise ConfigError(_DASK_SHARED)
         futures: dict[Any, Job] = {}
         try:
             client = self.open()
@@ -313,12 +337,28 @@ def _materialise(outcome: CaseOutcome, out_dir: Path) -> CaseOutcome:
     return replace(outcome, mcap_path=str(path), mcap_bytes=None)
 
 
-def make_executor(name: str, workers: int, scheduler: str | None = None) -> Any:
-    """The executor called ``name`` (``local`` or ``dask``)."""
+def make_executor(
+    name: str, workers: int, scheduler: str | None = None, bus: str | None = None
+) -> Any:
+    """The executor called ``name`` (``local`` or ``dask``) for cases on ``bus``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown executor, ``scheduler`` without dask, dask on a shared bus, more
+        workers than a shared bus has node offsets.
+    """
     if name not in EXECUTORS:
         raise ConfigError(f"--executor must be one of {', '.join(EXECUTORS)}, got {name!r}")
     if scheduler is not None and name != "dask":
         raise ConfigError("--scheduler needs --executor dask")
+    if bus is not None and shared_bus(bus):
+        if name == "dask":
+            raise ConfigError(_DASK_SHARED)
+        if workers > MAX_SHARED_SLOTS:
+            raise ConfigError(
+                f"--workers {workers}: a shared bus ({bus}) holds {MAX_SHARED_SLOTS} node offsets"
+            )
     if name == "local":
         return LocalExecutor(workers)
     return DaskExecutor(workers, scheduler)
