@@ -17,6 +17,7 @@ import numpy as np
 import controllers
 from bench.config import Scenario
 from controllers.base import TRUTH, ControlContext, Controller, Measurement
+from drivers.impairments import LinkImpairments
 from plant_emulator.model import DrillStringPlant, PlantOutput
 
 #: Columns every CSV has (DESIGN.md §5), then the extras we always write.
@@ -161,7 +162,9 @@ def simulate(
     ``observer``, when given, is called with each step's :class:`StepSample`.
     ``wire=True`` passes every measurement and command through the CAN frames' encoding
     (:class:`WireLoop`), so the loop is the one a lockstep bus run closes, to float
-    precision; the default is the ideal loop.
+    precision; the default is the ideal loop.  The scenario's link impairments (latency,
+    jitter, drop, quantisation) apply either way, through the same
+    :class:`drivers.link.Link` a lockstep run uses, in simulated time.
 
     A ``KeyboardInterrupt`` stops the loop; the steps done so far are returned with
     ``completed=False`` (so the caller can still write them).
@@ -172,7 +175,9 @@ def simulate(
     duration = scenario.duration_s if duration_s is None else duration_s
     steps = max(1, round(duration / period))
     truth = bool(ctrl.requires & (TRUTH - controllers.SURFACE))
-    wire_loop = WireLoop(truth) if wire else None
+    impaired = not (scenario.link.command.is_ideal and scenario.link.measurement.is_ideal)
+    wire_loop = WireLoop(truth, wire=wire, link=scenario.link) if wire or impaired else None
+    period_ns = round(period * 1e9)
     cols = np.full((8, steps), np.nan)
     compute = np.zeros(steps, dtype=np.int64)
     internals: dict[str, np.ndarray] = {}
@@ -182,13 +187,16 @@ def simulate(
     try:
         for k in range(steps):
             t = k * period
-            meas = measurement_from(out, truth) if wire_loop is None else wire_loop.measure(out)
+            t_ns = k * period_ns
+            meas = (
+                measurement_from(out, truth) if wire_loop is None else wire_loop.measure(out, t_ns)
+            )
             t0 = time.perf_counter_ns()
             u = ctrl.step(meas, t)
             compute[k] = time.perf_counter_ns() - t0
             command = u
             if wire_loop is not None:
-                u = wire_loop.command(u)
+                u = wire_loop.command(u, t_ns)
             terms = ctrl.internals()
             for name, value in terms.items():
                 if name not in internals:
@@ -235,55 +243,74 @@ def simulate(
 
 
 class WireLoop:
-    """What the CAN frames do to the closed loop's values (``simulate(..., wire=True)``).
+    """What the CAN frames and the link do to the closed loop's values.
 
-    A lockstep bus run differs from the ideal loop only by the frames' encoding: the
-    plant clamps PLANT_MEAS and PLANT_TRUTH to their ranges and the wire rounds them
-    (speed 0.001 rad/s, torques 0.1 N·m, ω_DH 0.0001 rad/s, d 0.01 N·m); the controller
-    node clamps its torque to TORQUE_CMD's range and the wire rounds it to 0.1 N·m.  This
-    does the same through :meth:`drivers.codec.Codec.wire_values`, so the two loops
-    match to float precision (with the link's impairments off).
+    A lockstep bus run differs from the ideal loop by the frames' encoding and by the
+    link.  The encoding (``wire=True``): the plant clamps PLANT_MEAS and PLANT_TRUTH to
+    their ranges and the wire rounds them (speed 0.001 rad/s, torques 0.1 N·m, ω_DH
+    0.0001 rad/s, d 0.01 N·m); the controller node clamps its torque to TORQUE_CMD's range
+    and the wire rounds it to 0.1 N·m (:meth:`drivers.codec.Codec.wire_values`).  The
+    link (``link``): the receiving port's :meth:`drivers.link.Link.hold` on the decoded
+    values, in simulated time, exactly as in a lockstep run.
 
     Parameters
     ----------
     truth : bool
         Whether the controller gets the PLANT_TRUTH frame (simulation-only laws).
+    wire : bool
+        Apply the frames' encoding.
+    link : LinkImpairments, optional
+        The link's impairments (both paths).
     """
 
-    def __init__(self, truth: bool) -> None:
+    def __init__(
+        self, truth: bool, *, wire: bool = True, link: LinkImpairments | None = None
+    ) -> None:
         from drivers.codec import Codec
+        from drivers.link import Link
 
         self.codec = Codec()
         self.truth = truth
+        self.wire = wire
+        self.link = Link(link, self.codec, clock="lockstep") if link is not None else None
         spec = self.codec.spec("TORQUE_CMD").signals["torque"]
         self._torque_range = (spec.minimum, spec.maximum)
 
-    def measure(self, out: PlantOutput) -> Measurement:
-        """The measurement as the controller node decodes it from the frames of a step."""
-        codec = self.codec
-        meas, _ = codec.clamp(
+    def _through(self, frame: str, values: dict, t_ns: int) -> dict:
+        """Sender's encoding, then the receiver's link."""
+        if self.wire:
+            values, _ = self.codec.clamp(frame, values)
+            values = self.codec.wire_values(frame, values)
+        if self.link is not None:
+            values = self.link.hold(frame, values, t_ns)
+        return values
+
+    def measure(self, out: PlantOutput, t_ns: int = 0) -> Measurement:
+        """The measurement as the controller node gets it from the frames of a step."""
+        m = self._through(
             "PLANT_MEAS",
             {"omega_td": out.omega_td_rad_s, "tau_td": out.tau_td_nm,
              "tau_motor": out.tau_motor_nm, "seq": 0, "running": 1, "watchdog_tripped": 0,
              "clamped": 0, "cmd_fault": 0},
+            t_ns,
         )  # fmt: skip
-        m = codec.wire_values("PLANT_MEAS", meas)
         if not self.truth:
             return Measurement(m["omega_td"], m["tau_td"], m["tau_motor"])
-        truth, _ = codec.clamp(
+        tv = self._through(
             "PLANT_TRUTH",
             {"omega_dh": out.omega_dh_rad_s, "disturbance": out.disturbance_nm,
              "stuck_fraction": out.stuck_fraction, "seq": 0},
+            t_ns,
         )  # fmt: skip
-        tv = codec.wire_values("PLANT_TRUTH", truth)
         return Measurement(
             m["omega_td"], m["tau_td"], m["tau_motor"], tv["omega_dh"], tv["disturbance"]
         )
 
-    def command(self, torque_nm: float) -> float:
+    def command(self, torque_nm: float, t_ns: int = 0) -> float:
         """The torque the plant applies for a command of ``torque_nm`` (N·m)."""
-        lo, hi = self._torque_range
-        if math.isfinite(torque_nm):
-            torque_nm = min(max(torque_nm, lo), hi)
+        if self.wire:
+            lo, hi = self._torque_range
+            if math.isfinite(torque_nm):
+                torque_nm = min(max(torque_nm, lo), hi)
         values = {"torque": torque_nm, "seq_echo": 0, "mode": 1, "alive": 0}
-        return float(self.codec.wire_values("TORQUE_CMD", values)["torque"])
+        return float(self._through("TORQUE_CMD", values, t_ns)["torque"])
