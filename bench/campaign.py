@@ -59,7 +59,7 @@ from typing import Any
 
 from bench import __version__
 from bench.campaign_case import IN_PROCESS_BUS, CaseSpec, check_bus, metric_value
-from bench.config import _Reader, load_document, load_scenario
+from bench.config import _Reader, load_document, load_scenario  # one-line key errors
 from bench.errors import ConfigError, UnknownNameError
 
 #: Metrics a criterion may name (top level of :func:`bench.metrics.compute_metrics`).
@@ -673,7 +673,6 @@ def expand(campaign: Campaign) -> list[Case]:
             dr = dr_mode == "on" or (dr_mode == "auto" and plain.string.friction is not None)
             overrides = _overrides(plain, controller, dr, defaults, settings)
             scenario = load_scenario(scenario_ref, overrides)
-            check_bus(defaults.bus, defaults.clock)
         except ConfigError as err:
             raise ConfigError(f"{where}: {err}") from err
         resolved = {

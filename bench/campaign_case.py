@@ -699,6 +699,8 @@ class CaseProcess:
             with contextlib.suppress(Exception):
                 outcome = pickle.loads(data)
         why = self._why_stopped
+        if outcome is not None and outcome.status == COMPLETED:
+            return outcome  # it finished as it was being stopped: a result is a result
         if why == TIMEOUT:
             return CaseOutcome(
                 spec.case_id,

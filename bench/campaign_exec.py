@@ -151,7 +151,8 @@ class LocalExecutor:
                     spec = job.case.spec
                     if shared_bus(spec.bus):
                         spec = replace(spec, node_offset=slot)
-                    running[slot] = (job, CaseProcess(spec, job.out_dir).start())
+                    with _signals_held():  # a Ctrl-C now must not orphan the new child
+                        running[slot] = (job, CaseProcess(spec, job.out_dir).start())
                     if on_start is not None:
                         on_start(job.case)
                 waiting = [p for _, p in running.values() if p.readable]

@@ -273,3 +273,15 @@ def test_scenario_paths_may_start_with_every_top_level_scenario_key():
             "x.yaml",
             "x.yaml",
         )
+
+
+def test_a_scenario_file_is_found_next_to_the_campaign(tmp_path, monkeypatch):
+    source = load_scenario("paper-a")
+    doc = dict(source.document)
+    doc["name"] = "short-a"
+    (tmp_path / "short-a.yaml").write_text(yaml.safe_dump(doc))
+    campaign = _campaign(tmp_path, matrix={"scenario": ["short-a.yaml"], "controller": ["mid"]})
+    monkeypatch.chdir("/")  # not found from the working directory: beside the campaign
+    (case,) = expand(campaign)
+    assert case.spec.scenario_document["name"] == "short-a"
+    assert case.name == "short-a/mid"
