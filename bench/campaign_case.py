@@ -12,7 +12,7 @@ transports, chosen by the spec's ``bus``:
     impairments act in the nodes' ports as on any bus; every frame (through the plant
     port's tap: what it sends and what it receives), the plant truth, the string
     profile and the controller's internals and I/O go to one MCAP.  Deterministic, and
-    3-4x faster than the HIL path (README, Campaigns).
+    1.7x faster than the HIL path on a 100 s case (README, Campaigns).
 ``remote``, ``socketcan:IFACE`` — the HIL path
     :func:`bench.run.run_scenario`: plant and controller as child processes, each
     case with its own loopback relay (``remote``), or on a shared SocketCAN interface

@@ -24,6 +24,7 @@ BENCHMARKS: dict[str, str] = {
     "run": "bench.perf_run:run",
     "review": "bench.perf_review:run",
     "replay": "bench.perf_review:replay_rows",
+    "campaign": "bench.perf_campaign:run",
 }
 
 
