@@ -54,4 +54,4 @@ expect_fail:
     torque_lsb_nm: 1000
     reason: "10 ms with 1000 N.m steps: residual 6.2 rpm > 5"
   - controller: recursive
-    reason: "one re-stick after the release at every point (as in the paper campaign); the residual stays below 1.6 rpm up to 20 ms, 10-15 rpm at 30 ms, diverges from 50 ms"
+    reason: "one stick-slip event at every point (before the release, as in the paper campaign); the residual stays below 1.6 rpm up to 20 ms, 10-15 rpm at 30 ms, diverges from 50 ms"
