@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import logging
+import os
 import shutil
 import sys
 import time
@@ -154,8 +155,6 @@ class _Live:
 
 def run(args: argparse.Namespace) -> int:
     """Load, expand and run the campaign; write the results; the exit status."""
-    import os
-
     campaign = load(args.campaign)
     cases = expand(campaign)
     chosen = select(cases, args.filter, campaign.axes)

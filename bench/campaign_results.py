@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.campaign import ERROR, FAIL, METRICS, PASS, XFAIL, XPASS, Campaign, Case, Verdict
-from bench.campaign_case import COMPLETED, MCAP_NAME, CaseOutcome
+from bench.campaign_case import COMPLETED, MCAP_NAME, CaseOutcome, metric_value
 from bench.errors import ConfigError
 from bench.output import write_json
 
@@ -422,8 +422,6 @@ def final_table(campaign: Campaign, cases: Sequence[Case], results: Sequence[Cas
             elif m not in judged:
                 cells.append("·")
             else:
-                from bench.campaign_case import metric_value
-
                 shown = _short(metric_value(r.metrics, m))
                 cells.append(shown + ("*" if m in bad else ""))
         note = r.outcome.error if r.verdict.verdict == ERROR else (case.expected_failure or "")
@@ -463,8 +461,6 @@ def markdown_table(cases: Sequence[Case], results: Sequence[CaseResult]) -> str:
             continue
         judged = {c.metric for c in case.criteria}
         bad = {ch.metric for ch in r.verdict.violated}
-        from bench.campaign_case import metric_value
-
         cells = [
             ("**" + _short(metric_value(r.metrics, m)) + "**" if m in bad else _short(
                 metric_value(r.metrics, m)))

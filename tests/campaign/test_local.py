@@ -13,6 +13,7 @@ import pytest
 from bench.campaign_case import FAULT_ENV
 from bench.cli import main
 from bench.config import load_scenario
+from bench.errors import ConfigError
 from bench.logread import open_log
 from bench.metrics import compute_metrics
 from bench.simulate import simulate
@@ -226,3 +227,55 @@ def test_the_result_does_not_depend_on_the_workers_or_the_transport(tmp_path):
     assert comparable(one["ztorque"]["metrics"]) == comparable(remote["metrics"])
     bus = open_log(tmp_path / "hil" / remote["log"]).bus
     assert bus.startswith("remote:") and "127.0.0.1" in bus
+
+
+def test_on_a_shared_bus_each_worker_slot_has_its_own_node_offset(tmp_path, monkeypatch):
+    """No two cases that run at once on one SocketCAN bus share frame ids."""
+    from bench import campaign_exec
+    from bench.campaign import expand, load_campaign
+    from bench.campaign_case import CaseOutcome
+
+    running: dict[int, str] = {}
+    seen: list[tuple[str, int, tuple[int, ...]]] = []
+
+    class FakeProcess:
+        def __init__(self, spec, out_dir):
+            self.spec, self.polls = spec, 0
+            self.readable, self.elapsed_s = False, 0.0
+
+        def start(self):
+            offset = self.spec.node_offset
+            assert offset not in running, f"offset {offset} in use by {running[offset]}"
+            running[offset] = self.spec.case_id
+            seen.append((self.spec.case_id, offset, tuple(sorted(running))))
+            return self
+
+        def poll(self):
+            self.polls += 1
+            if self.polls < 1 + len(seen) % 3:  # finish at different times
+                return None
+            running.pop(self.spec.node_offset)
+            return CaseOutcome(self.spec.case_id, "completed", metrics={})
+
+        def check_timeout(self):
+            pass
+
+    monkeypatch.setattr(campaign_exec, "CaseProcess", FakeProcess)
+    path = write_campaign(
+        tmp_path,
+        matrix={
+            "scenario": ["paper-a"],
+            "controller": ["stiff_pi", "ztorque"],
+            "latency_ms": [0, 10, 20, 30],
+        },
+        defaults={"bus": "socketcan:vcan0", "duration_s": 1},
+    )
+    cases = expand(load_campaign(str(path)))
+    jobs = [campaign_exec.Job(c, tmp_path / c.case_id) for c in cases]
+    done = []
+    campaign_exec.LocalExecutor(3).run(jobs, lambda case, outcome: done.append(case.case_id))
+    assert sorted(done) == sorted(c.case_id for c in cases)
+    assert {offset for _, offset, _ in seen} == {0, 1, 2}
+    assert max(len(at_once) for _, _, at_once in seen) == 3
+    with pytest.raises(ConfigError, match="holds 16 node offsets"):
+        campaign_exec.make_executor("local", 17, bus="socketcan:vcan0")
