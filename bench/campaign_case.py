@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import BenchError, ConfigError
+from bench.forking import fork_with_pipe
 
 #: Test hook (see the module docstring): ``PATTERN:KIND``, KIND one of :data:`FAULT_KINDS`.
 FAULT_ENV = "DRILLBENCH_CAMPAIGN_FAULT"
@@ -609,31 +610,7 @@ class CaseProcess:
 
     def start(self) -> CaseProcess:
         """Fork the child."""
-        import sys
-
-        read_fd, write_fd = os.pipe()
-        sys.stdout.flush()
-        sys.stderr.flush()
-        # Signals held back across the fork: the child installs its handlers first.
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        try:
-            pid = os.fork()
-        except OSError:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
-            os.close(read_fd)
-            os.close(write_fd)
-            raise
-        if pid == 0:  # the child: never returns
-            code = 70
-            try:
-                os.close(read_fd)
-                code = _child(self.spec, self.out_dir, write_fd)
-            except BaseException:
-                traceback.print_exc()
-            finally:
-                os._exit(code)
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-        os.close(write_fd)
+        pid, read_fd = fork_with_pipe(lambda write_fd: _child(self.spec, self.out_dir, write_fd))
         self.pid, self.fd = pid, read_fd
         os.set_blocking(read_fd, False)
         self.started = time.monotonic()

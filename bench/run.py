@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import BenchError, ConfigError, NodeCrashedError
+from bench.forking import fork_with_pipe
 from bench.run_node import FAULT_ENV, NODES, NodeJob, child_main
 from bench.side_channel import SideChannelReader
 from bench.simulate import RunResult
@@ -1064,30 +1065,8 @@ def _fileno(bus: Any) -> int | None:
 
 def _fork(job: NodeJob, close_fds: tuple[int, ...]) -> _Child:
     """Fork a node child running ``job``; its side channel is a new pipe."""
-    import sys
-
-    read_fd, write_fd = os.pipe()
     parent = os.getpid()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    # Signals are held back across the fork: the child installs its own handlers first.
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    try:
-        pid = os.fork()
-    except OSError:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-        os.close(read_fd)
-        os.close(write_fd)
-        raise
-    if pid == 0:  # the child: never returns
-        code = 70
-        try:
-            os.close(read_fd)
-            code = child_main(job, write_fd, parent, close_fds)
-        finally:
-            os._exit(code)
-    signal.pthread_sigmask(signal.SIG_SETMASK, old)
-    os.close(write_fd)
+    pid, read_fd = fork_with_pipe(lambda write_fd: child_main(job, write_fd, parent, close_fds))
     return _Child(job.node, pid, SideChannelReader(read_fd))
 
 

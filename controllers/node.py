@@ -17,12 +17,9 @@ from typing import Any
 
 from bench.errors import BenchError
 from controllers.base import SURFACE, TRUTH, Controller, Measurement
-from drivers.bus import open_bus
-from drivers.codec import Codec
 from drivers.handshake import ControlLaw, ControllerConfig, ControllerRole, MeasurementFrame
 from drivers.impairments import LinkImpairments
-from drivers.link import Link
-from drivers.port import Port, Tap
+from drivers.port import Port, Tap, open_port
 from drivers.runtime import NodeLoop
 
 logger = logging.getLogger(__name__)
@@ -88,11 +85,9 @@ def open_controller_port(
     tap: Tap | None = None,
 ) -> Port:
     """A port for the controller: a bus from a config string (owned) or an open bus."""
-    codec = Codec(node_offset)
-    owned = isinstance(bus, str)
-    can_bus = open_bus(bus) if owned else bus
-    impaired = Link(link, codec, paths=paths, clock=clock) if link is not None else None
-    return Port(can_bus, codec, node="controller", link=impaired, tap=tap, own_bus=owned)
+    return open_port(
+        "controller", bus, clock=clock, link=link, paths=paths, node_offset=node_offset, tap=tap
+    )
 
 
 def run_controller_node(

@@ -310,3 +310,25 @@ class Port:
 
 def _with_values(frame: DecodedFrame, values: dict[str, Any]) -> DecodedFrame:
     return DecodedFrame(frame.name, frame.frame_id, values, frame.timestamp)
+
+
+def open_port(
+    node: str,
+    bus: str | Any,
+    *,
+    clock: str,
+    link: Any = None,
+    paths: Any = ("command", "measurement"),
+    node_offset: int = 0,
+    tap: Tap | None = None,
+) -> Port:
+    """A node's port: a bus from a config string (then owned by the port) or an open bus,
+    the codec of bench ``node_offset``, and the link's ``paths`` (a
+    :class:`~drivers.impairments.LinkImpairments` or ``None``) on ``clock``."""
+    from drivers.bus import open_bus
+
+    codec = Codec(node_offset)
+    owned = isinstance(bus, str)
+    can_bus = open_bus(bus) if owned else bus
+    impaired = Link(link, codec, paths=paths, clock=clock) if link is not None else None
+    return Port(can_bus, codec, node=node, link=impaired, tap=tap, own_bus=owned)

@@ -16,12 +16,9 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from bench.errors import BenchError
-from drivers.bus import open_bus
-from drivers.codec import Codec
 from drivers.handshake import PlantConfig, PlantRole, StepRecord, plant_role
 from drivers.impairments import LinkImpairments
-from drivers.link import Link
-from drivers.port import Port, Tap
+from drivers.port import Port, Tap, open_port
 from drivers.runtime import NodeLoop
 from plant_emulator.model import DrillStringPlant
 
@@ -76,11 +73,9 @@ def open_plant_port(
     tap: Tap | None = None,
 ) -> Port:
     """A port for the plant: a bus from a config string (owned) or an open bus."""
-    codec = Codec(node_offset)
-    owned = isinstance(bus, str)
-    can_bus = open_bus(bus) if owned else bus
-    impaired = Link(link, codec, paths=paths, clock=clock) if link is not None else None
-    return Port(can_bus, codec, node="plant", link=impaired, tap=tap, own_bus=owned)
+    return open_port(
+        "plant", bus, clock=clock, link=link, paths=paths, node_offset=node_offset, tap=tap
+    )
 
 
 def run_plant_node(

@@ -8,9 +8,10 @@ import os
 import threading
 import time
 import weakref
-from pathlib import Path
 
 import pytest
+
+from tests.proctable import children
 
 _OPEN_BUSES: weakref.WeakSet = weakref.WeakSet()
 
@@ -42,21 +43,8 @@ _install_bus_tracker()
 
 
 def _child_pids() -> set[int]:
-    """PIDs of live (non-zombie) children of this process, read from /proc."""
-    me = os.getpid()
-    pids = set()
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        # "pid (comm) state ppid ..." — comm may contain spaces, so split after ')'
-        fields = stat.rsplit(")", 1)[1].split()
-        if int(fields[1]) == me and fields[0] != "Z":
-            pids.add(int(entry.name))
-    return pids
+    """PIDs of live (non-zombie) children of this process."""
+    return children(os.getpid())
 
 
 def _settle(predicate, timeout_s: float = 2.0) -> bool:

@@ -11,32 +11,11 @@ import sys
 import time
 from pathlib import Path
 
+from tests.proctable import descendants  # noqa: F401 - re-exported for the run tests
+
 REPO = Path(__file__).resolve().parents[2]
 #: Python start-up and the imports of a run take seconds here, tens in the CI VM.
 START_TIMEOUT_S = 120.0
-
-
-def descendants(pid: int) -> set[int]:
-    """Every live (non-zombie) process below ``pid``, from /proc."""
-    parent_of: dict[int, int] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if fields[0] == "Z":
-            continue
-        parent_of[int(entry.name)] = int(fields[1])
-    found: set[int] = set()
-    frontier = {pid}
-    while frontier:
-        children = {p for p, pp in parent_of.items() if pp in frontier and p not in found}
-        found |= children
-        frontier = children
-    return found
 
 
 def alive(pids: set[int]) -> set[int]:

@@ -1,0 +1,46 @@
+"""Forking a child that reports back over a pipe (node children of a run, campaign cases).
+
+Forking (rather than spawning) keeps a child from repeating Python's start-up and the
+project's imports, which matters most under emulation in CI.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import traceback
+from collections.abc import Callable
+
+
+def fork_with_pipe(target: Callable[[int], int]) -> tuple[int, int]:
+    """Fork a child that runs ``target(write_fd)`` and exits with its return value.
+
+    SIGINT and SIGTERM are blocked across the fork, so the child can install its own
+    handlers before any signal reaches it (the child unblocks them itself); an exception
+    in the child prints its traceback and exits 70.  Returns ``(pid, read_fd)`` in the
+    parent, with the write end closed there.
+    """
+    read_fd, write_fd = os.pipe()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        pid = os.fork()
+    except OSError:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        os.close(read_fd)
+        os.close(write_fd)
+        raise
+    if pid == 0:  # the child: never returns
+        code = 70
+        try:
+            os.close(read_fd)
+            code = target(write_fd)
+        except BaseException:
+            traceback.print_exc()
+        finally:
+            os._exit(code)
+    signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    os.close(write_fd)
+    return pid, read_fd
