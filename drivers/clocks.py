@@ -81,7 +81,8 @@ class Schedule:
         return advanced
 
     def stats(self) -> dict[str, float]:
-        """Wake-up lateness percentiles (µs), ticks and overruns."""
+        """Wake-up lateness percentiles (µs), ticks (wake-ups), overruns, and the periods
+        elapsed (``ticks + overruns``: the last wake-up may skip past a target count)."""
         samples = sorted(self._lateness)
         n = len(samples)
 
@@ -91,6 +92,7 @@ class Schedule:
         return {
             "ticks": float(n),
             "overruns": float(self.overruns),
+            "periods": float(self.index),
             "lateness_p50_us": pct(0.50),
             "lateness_p99_us": pct(0.99),
             "lateness_max_us": samples[-1] / 1e3 if n else float("nan"),

@@ -10,7 +10,9 @@ from bench.doctor import measure_jitter
 
 def test_the_measured_loop_ticks_every_period():
     stats = measure_jitter(1000, 0.2)
-    assert stats["ticks"] + stats["overruns"] == 200
+    # every period is either a wake-up or an overrun; a late last wake-up may skip past 200
+    assert stats["ticks"] + stats["overruns"] == stats["periods"]
+    assert 200 <= stats["periods"] <= 200 + stats["overruns"]
     assert 0 <= stats["lateness_p50_us"] <= stats["lateness_p99_us"] <= stats["lateness_max_us"]
 
 
@@ -19,7 +21,9 @@ def test_doctor_reports_jitter_at_100_hz_and_1_khz(capsys):
     data = json.loads(capsys.readouterr().out)["realtime"]
     assert set(data["rates"]) == {"100", "1000"}
     for rate, stats in data["rates"].items():
-        assert stats["ticks"] + stats["overruns"] == round(0.3 * int(rate))
+        wanted = round(0.3 * int(rate))
+        assert stats["ticks"] + stats["overruns"] == stats["periods"]
+        assert wanted <= stats["periods"] <= wanted + stats["overruns"]
         assert stats["holds"] == (
             stats["overruns"] == 0 and stats["lateness_p99_us"] <= 0.1 * 1e6 / int(rate)
         )
