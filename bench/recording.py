@@ -644,10 +644,7 @@ class Recorder:
         """
         if self._finished:
             self._check()
-        if self.realtime:
-            log, pub = self._times(sim_ns, recv_ns, sent_ns, None)
-        else:
-            log, pub = sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
+        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._frames += 1
         self._queue(self._encode_frame, (msg, sim_ns, log, pub, decoded))
 
@@ -749,10 +746,7 @@ class Recorder:
         """Plant truth of one control step (one message per step on ``/plant/truth``)."""
         if self._finished:
             self._check()
-        if self.realtime:
-            log, pub = self._times(sim_ns, recv_ns, sent_ns, None)
-        else:
-            log, pub = sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
+        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._steps += 1
         self._queue(self._encode_plant, (sim_ns, log, pub, truth))
 
@@ -828,10 +822,7 @@ class Recorder:
         """
         if self._finished:
             self._check()
-        if self.realtime:
-            log, pub = self._times(sim_ns, recv_ns, sent_ns, None)
-        else:
-            log, pub = sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
+        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._queue(
             self._encode_internals,
             (sim_ns, step, compute_ns, log, pub, tuple(values), tuple(values.values())),
@@ -884,10 +875,7 @@ class Recorder:
         """What the law got and answered at one step (one message per step, ``/controller/io``)."""
         if self._finished:
             self._check()
-        if self.realtime:
-            log, pub = self._times(sim_ns, recv_ns, sent_ns, None)
-        else:
-            log, pub = sim_ns, sim_ns if sent_sim_ns is None else max(sent_sim_ns, 0)
+        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._queue(self._encode_io, (sim_ns, log, pub, io))
 
     def _encode_io(self, sim_ns: int, log: int, pub: int, io: ControllerIO) -> None:

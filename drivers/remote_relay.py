@@ -36,6 +36,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from drivers.remote_server import ServedInThread
+
 logger = logging.getLogger(__name__)
 
 _GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
@@ -446,7 +448,7 @@ class RelayServer:
             heapq.heappush(self._timers, (max(due + task.period_s, now), task_id))
 
 
-class RelayServerThread:
+class RelayServerThread(ServedInThread):
     """The relay in a thread of this process (as ``RemoteServerThread``).
 
     Parameters
@@ -460,33 +462,10 @@ class RelayServerThread:
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, channel: str | None = None) -> None:
-        import threading
-
         self.channel = channel or "drillbench-relay"
         self._server = RelayServer(host, port, self.channel)
         self.host, self.port = self._server.server_address
-        self._thread = threading.Thread(
-            target=self._server.serve_forever,
-            kwargs={"poll_interval": 0.05},
-            name=f"can-relay:{self.port}",
-            daemon=True,
-        )
-        self._thread.start()
+        self._serve("can-relay")
 
-    @property
-    def url(self) -> str:
-        """What clients pass as ``channel`` with ``interface='remote'``."""
-        return f"ws://{self.host}:{self.port}/"
-
-    def close(self) -> None:
-        """Stop serving and close every connection."""
-        if self._thread.is_alive():
-            self._server.shutdown()
-            self._thread.join(5)
-        self._server.close()
-
-    def __enter__(self) -> RelayServerThread:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def _close_server(self) -> None:
+        self._server.close()  # and every client connection

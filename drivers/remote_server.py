@@ -71,7 +71,46 @@ def _make_server(host: str, port: int, channel: str) -> Any:
     return server
 
 
-class RemoteServerThread:
+class ServedInThread:
+    """A socketserver-style server (``serve_forever``/``shutdown``) in a daemon thread of
+    this process; subclasses build ``self._server`` and call :meth:`_serve`."""
+
+    _server: Any
+    host: str
+    port: int
+
+    def _serve(self, name: str) -> None:
+        self._thread = threading.Thread(
+            target=self._server.serve_forever,
+            kwargs={"poll_interval": 0.05},
+            name=f"{name}:{self.port}",
+            daemon=True,
+        )
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        """What clients pass as ``channel`` with ``interface='remote'``."""
+        return f"ws://{self.host}:{self.port}/"
+
+    def _close_server(self) -> None:
+        self._server.server_close()
+
+    def close(self) -> None:
+        """Stop serving and close the server's sockets."""
+        if self._thread.is_alive():
+            self._server.shutdown()
+            self._thread.join(5)
+        self._close_server()
+
+    def __enter__(self) -> ServedInThread:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class RemoteServerThread(ServedInThread):
     """The loopback server in a thread of this process (single-process use, tests).
 
     Parameters
@@ -88,31 +127,7 @@ class RemoteServerThread:
         self.channel = channel or f"drillbench-remote-{uuid.uuid4().hex[:8]}"
         self._server = _make_server(host, port, self.channel)
         self.host, self.port = self._server.server_address[:2]
-        self._thread = threading.Thread(
-            target=self._server.serve_forever,
-            kwargs={"poll_interval": 0.05},
-            name=f"can-remote-server:{self.port}",
-            daemon=True,
-        )
-        self._thread.start()
-
-    @property
-    def url(self) -> str:
-        """What clients pass as ``channel`` with ``interface='remote'``."""
-        return f"ws://{self.host}:{self.port}/"
-
-    def close(self) -> None:
-        """Stop serving; clients still connected are cut off when they next read."""
-        if self._thread.is_alive():
-            self._server.shutdown()
-            self._thread.join(5)
-        self._server.server_close()
-
-    def __enter__(self) -> RemoteServerThread:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        self._serve("can-remote-server")
 
 
 class RemoteServerProcess:

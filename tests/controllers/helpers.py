@@ -12,20 +12,9 @@ from bench.simulate import RunResult, build_context, simulate
 from controllers.base import ControlContext
 from controllers.reference import ReferenceSchedule, ReferenceStep
 from plant_emulator.params import Section, StringParams
+from tests.plant.strings import PIPE  # Table 1 materials, shared with the plant tests
 
 RPM = 60.0 / (2.0 * math.pi)
-PIPE = {
-    "area_m2": 0.005,
-    "polar_moment_m4": 2.28e-5,
-    "shear_modulus_pa": 6.1e10,
-    "density_kg_m3": 7850,
-}
-COLLAR = {
-    "area_m2": 0.0229,
-    "polar_moment_m4": 1.49e-4,
-    "shear_modulus_pa": 6.7e10,
-    "density_kg_m3": 7850,
-}
 
 
 def single_section(length_m: float, damping_per_s: float = 0.0) -> StringParams:

@@ -10,7 +10,8 @@ from controllers.base import ControlContext, Measurement
 from controllers.transfer import ShiftedSum, StringTransfer
 from plant_emulator.model import DrillStringPlant
 from plant_emulator.params import Section, StringParams
-from tests.controllers.helpers import COLLAR, PIPE, RPM, paper_reference, single_section
+from tests.controllers.helpers import RPM, paper_reference, single_section
+from tests.plant.strings import COLLAR, PIPE
 
 HEAVY = {
     "area_m2": 0.0093,
