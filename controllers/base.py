@@ -128,6 +128,10 @@ class ControllerParams:
         ``"torque"``: mode 1 is the constant break torque (the paper); ``"speed"``: the
         top drive winds the string up at the planned speed with the break torque as the
         cap (less top-drive overspeed at release, hence a smaller slip surge).
+    release_hold_s : float or None
+        After the release, hold the motor torque at d̂ for this long before the law takes
+        over, s; ``None``: the law's :attr:`Controller.default_release_hold_s` (the
+        recursive law: the string's transport time; the others: 0, no hold).
     """
 
     disturbance_rejection: bool = False
@@ -135,6 +139,7 @@ class ControllerParams:
     release_speed_rad_s: float | None = None
     disturbance_source: str | None = None
     break_mode: str = "torque"
+    release_hold_s: float | None = None
 
     def __post_init__(self) -> None:
         check_switching_params(self)
@@ -154,6 +159,9 @@ def check_switching_params(params: ControllerParams) -> None:
         value = getattr(params, name)
         if value is not None and not (math.isfinite(value) and value > 0):
             raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+    hold = params.release_hold_s
+    if hold is not None and not (math.isfinite(hold) and hold >= 0):
+        raise ConfigError(f"release_hold_s must be a finite number >= 0, got {hold!r}")
 
 
 class Mode(IntEnum):
@@ -165,7 +173,8 @@ class Mode(IntEnum):
     WAIT = 1
     #: Mode 1: a large constant torque until the BHA is released.
     BREAK = 2
-    #: Mode 2: the law plus the cancellation of the (now constant) disturbance.
+    #: Mode 2: the law plus the cancellation of the (now constant) disturbance (after
+    #: the release hold, if any: the motor torque held at d̂).
     CANCEL = 3
 
 
@@ -186,6 +195,12 @@ class Controller(ABC):
       lets go last; above the static band ω_c the friction is kinetic and constant).
       ``break_mode: speed`` caps the same torque with a stiff speed loop at the planned
       speed, so the top drive does not race ahead (to ~200 rpm in scenario C) meanwhile;
+    * **release hold** (``release_hold_s``, default :attr:`default_release_hold_s`): for
+      a while after the release the motor torque is held at d̂, the torque the sliding
+      string needs.  The release wave reaches the top one transport time later, and until
+      then the string is neither stuck nor in the lumped-d state a law's model assumes: a
+      model-based law (the recursive one) reads the transient as a disturbance to fight
+      and brakes at the torque limit, which in scenario C swings the BHA back to a stop;
     * **mode 2, cancel**: the law again, plus :meth:`_disturbance_torque` of the estimate
       d̂ — by default d̂ itself, added to the command (superposition: the constant
       disturbance's steady state is a constant torque profile, held by a constant motor
@@ -219,6 +234,7 @@ class Controller(ABC):
         self._mode = Mode.WAIT if params.disturbance_rejection else Mode.OFF
         self._d_hat_nm = 0.0
         self._truth_d_nm: float | None = None
+        self._hold_until_s: float | None = None  # end of the release hold, s
         self._setup_disturbance_rejection()
 
     # ------------------------------------------------------------------ properties
@@ -241,6 +257,22 @@ class Controller(ABC):
     def preview_s(self) -> float:
         """How far ahead the law plays the planned reference, s (its feedforward's advance)."""
         return 0.0
+
+    @property
+    def default_release_hold_s(self) -> float:
+        """Release hold when the parameter leaves it open, s (0: the law takes over at once)."""
+        return 0.0
+
+    @property
+    def release_hold_s(self) -> float:
+        """How long the motor torque is held at d̂ after the release, s."""
+        hold = self.params.release_hold_s
+        return self.default_release_hold_s if hold is None else hold
+
+    @property
+    def holding(self) -> bool:
+        """True during the release hold (mode 2 has begun, the law not yet in charge)."""
+        return self._hold_until_s is not None
 
     @property
     def mode(self) -> Mode:
@@ -279,7 +311,9 @@ class Controller(ABC):
         if self._mode is not Mode.OFF:
             self._switch(meas, t_s)
         raw = float(self._step(meas, t_s))
-        if self._mode is Mode.CANCEL:
+        if self._mode is Mode.CANCEL and self.holding:
+            raw = self._d_hat_nm
+        elif self._mode is Mode.CANCEL:
             raw += float(self._disturbance_torque(self._d_hat_nm, meas, t_s))
         elif self._mode is Mode.BREAK:
             raw = self._break_command_nm(meas, t_s)
@@ -291,6 +325,7 @@ class Controller(ABC):
         self._terms["saturated"] = float(command != raw)
         if self._mode is not Mode.OFF:
             self._terms["dr_mode"] = float(self._mode)
+            self._terms["release_hold"] = float(self.holding)
             self._terms["disturbance_estimate_nm"] = self.disturbance_estimate_nm
         self._t_last = t_s
         return command
@@ -346,6 +381,14 @@ class Controller(ABC):
                 self._begin_cancel(meas, t_s)
         if self._mode is Mode.BREAK and abs(self._downhole_speed_rad_s(meas)) > self._release_rad_s:
             self._mode = Mode.CANCEL
+            hold = self.release_hold_s
+            if hold > 0:
+                self._d_hat_nm = self._kinetic_nm
+                self._hold_until_s = t_s + hold
+            else:
+                self._begin_cancel(meas, t_s)
+        elif self._hold_until_s is not None and t_s >= self._hold_until_s:
+            self._hold_until_s = None
             self._begin_cancel(meas, t_s)
         if self._mode is Mode.CANCEL and self.disturbance_source == "truth":
             friction = meas.disturbance_nm - self._viscous_nm_per_rad_s * meas.omega_dh_rad_s

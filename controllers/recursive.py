@@ -50,6 +50,17 @@ the next one, from the bottom up:
   tracking error (rate :attr:`RecursiveParams.integral_rate_per_s`), because with
   λ = a + K_D a d̂ error δd leaves ``e = −δd/(I_BHA λ)`` (2.2 rpm in paper-b from the
   1.6 % between the torque-and-drag d̂ and the plant's cells).
+* **Release.**  At the break-away the string is neither stuck nor in the lumped-d sliding
+  state the model describes: the lower string unwinds its static twist (25 kN·m against
+  the kinetic 15.6 kN·m in paper-c).  Fed that state, the predictors foresee the surge and
+  the law brakes at −30 kN·m within a step of the release; the back-swing that follows
+  stopped the BHA again in paper-c (31.0 s).  The information about the release reaches
+  the top drive one transport time later, so the law holds the motor torque at d̂ for
+  ``t_tot`` after the release (:attr:`~controllers.base.ControllerParams.release_hold_s`,
+  default :attr:`Recursive.default_release_hold_s`).  Measured (paper-c, speed break,
+  state feedback): holds of 0.6-1.05 s still re-stick, 1.1-1.8 s do not (window-1
+  residual 1.3-2.3 rpm), 0 s re-sticks; holding the top speed instead of the torque
+  works from 1.0 s with more overshoot.  The d correction is frozen during the hold.
 
 Measurements
 ------------
@@ -279,6 +290,12 @@ class Recursive(Controller):
         """The BHA target is the reference ``t_tot`` (plus the filter's lag) ahead."""
         return self._t_tot
 
+    @property
+    def default_release_hold_s(self) -> float:
+        """The total transport time t_tot, s: the release wave reaches the top drive then
+        (module docstring, "Release")."""
+        return self._t_tot
+
     def _downhole_speed_rad_s(self, meas: Measurement) -> float:
         if self.observer is not None:
             return self.observer.omega_dh_estimate()
@@ -297,7 +314,7 @@ class Recursive(Controller):
         (the lumped d is constant only then), in mode 2 or without the switching mode,
         frozen while the command saturates, bounded to 20 % of the torque limit.
         """
-        if self._d_corr_gain == 0.0 or self.mode in (Mode.WAIT, Mode.BREAK):
+        if self._d_corr_gain == 0.0 or self.mode in (Mode.WAIT, Mode.BREAK) or self.holding:
             return
         if self.observer is None:
             omega, t_est = meas.omega_dh_rad_s, t_s

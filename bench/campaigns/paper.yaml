@@ -58,9 +58,3 @@ expect_fail:
   # keeps the 5 rpm criterion as a strict xfail with these numbers).
   - {scenario: paper-c, controller: ztorque_ff, reason: "C: first plateau residual 6.8 rpm > 5 (release surge tail, barely damped 1-7 Hz modes)"}
   - {scenario: paper-c, controller: mid, reason: "C: first plateau residual 7.4 rpm > 5 (release surge tail, barely damped 1-7 Hz modes)"}
-  # The recursive law's one stick-slip event (DESIGN.md section 6 counts a fall below
-  # 1 rpm after 5 rpm): in B at 27.9 s, the BHA turning and stopping again before the
-  # rejection breaks it loose (mode 2); in C at 31.0 s, a re-stick in the first swing
-  # after the release (tests/controllers/test_recursive.py keeps C as a strict xfail).
-  - {scenario: paper-b, controller: recursive, reason: "B: one stick-slip event (27.9 s) before the release: the BHA passes 5 rpm and stops again"}
-  - {scenario: paper-c, controller: recursive, reason: "C: one re-stick (31.0 s) in the first swing after the release"}

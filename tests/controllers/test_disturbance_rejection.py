@@ -115,6 +115,8 @@ def test_speed_break_mode_caps_the_top_drive_speed():
         ({"break_mode": "hammer"}, "break_mode"),
         ({"break_torque_nm": -5.0}, "break_torque_nm"),
         ({"release_speed_rad_s": 0.0}, "release_speed_rad_s"),
+        ({"release_hold_s": -0.1}, "release_hold_s"),
+        ({"release_hold_s": float("nan")}, "release_hold_s"),
     ],
 )
 @pytest.mark.parametrize("name", ["stiff_pi", "ztorque_ff", "mid", "open_loop"])
@@ -127,3 +129,66 @@ def test_ztorque_keeps_d_hat_inside_and_mid_adds_it():
     for name, added in (("ztorque_ff", False), ("mid", True)):
         ctrl = controllers.create(name, {"disturbance_rejection": True}, CTX)
         assert (ctrl._disturbance_torque(1234.0, meas(), 0.0) == 1234.0) == added
+
+
+def _break_then_release(ctrl):
+    """Step ``ctrl`` through wait and mode 1; return the step index of the release."""
+    k = 0
+    while ctrl.mode is not Mode.BREAK:
+        ctrl.step(meas(), k * PERIOD)
+        k += 1
+    for _ in range(20):
+        ctrl.step(meas(omega_td=5.0, tau=9e3), k * PERIOD)
+        k += 1
+    return k
+
+
+@pytest.mark.parametrize("hold_s", [0.25, 1.0])
+def test_release_hold_keeps_the_kinetic_torque_for_its_duration_then_the_law(hold_s):
+    ctrl = controllers.create(
+        "stiff_pi", {"disturbance_rejection": True, "release_hold_s": hold_s}, CTX
+    )
+    k = _break_then_release(ctrl)
+    released = k * PERIOD
+    held = []
+    while True:
+        t = k * PERIOD
+        # off the set-point: the PI alone would command something else
+        u = ctrl.step(meas(omega_dh=10.0, omega_td=CTX.reference.value(t) - 0.5, tau=2e3), t)
+        assert ctrl.mode is Mode.CANCEL
+        if not ctrl.holding:
+            break
+        assert u == KINETIC
+        assert ctrl.internals()["release_hold"] == 1.0
+        held.append(t)
+        k += 1
+    # held from the release step for hold_s (to the step), then the PI with d̂ added,
+    # its integral restarted at the end of the hold
+    assert held[0] == released
+    assert held[-1] - released == pytest.approx(hold_s - PERIOD, abs=PERIOD / 2)
+    terms = ctrl.internals()
+    assert terms["release_hold"] == 0.0
+    assert u == pytest.approx(10000.0 * 0.5 + 3000.0 * 0.5 * PERIOD + KINETIC)
+
+
+def test_release_hold_defaults_to_the_transport_time_for_the_recursive_law_only():
+    recursive = controllers.create("recursive", {"disturbance_rejection": True}, CTX)
+    assert recursive.release_hold_s == pytest.approx(CTX.string.total_transport_time_s)
+    for name in ("stiff_pi", "softtorque", "ztorque", "ztorque_ff", "mid"):
+        ctrl = controllers.create(name, {"disturbance_rejection": True}, CTX)
+        assert ctrl.release_hold_s == 0.0, name
+    off = controllers.create(
+        "recursive", {"disturbance_rejection": True, "release_hold_s": 0.0}, CTX
+    )
+    assert off.release_hold_s == 0.0
+
+
+def test_no_release_hold_on_a_frictionless_string():
+    ctx = scenario_context("paper-a")
+    ctrl = controllers.create(
+        "stiff_pi", {"disturbance_rejection": True, "release_hold_s": 5.0}, ctx
+    )
+    for k in range(2500):
+        ctrl.step(meas(), k * PERIOD)
+        assert not ctrl.holding
+    assert ctrl.mode is Mode.CANCEL

@@ -92,7 +92,7 @@ def test_with_disturbance_rejection_each_plateau_is_reached_without_residual_osc
 ):
     result, m = run(scenario, *DR)
     for w in m["windows"]:
-        # achieved: paper-b 0.71 / 0.29 rpm, paper-c 3.9 / 0.85 rpm
+        # achieved: paper-b 1.04 / 0.34 rpm, paper-c 1.32 / 0.30 rpm (release hold)
         assert w["residual_osc_rpm"] < 5.0, w
         assert w["settling_time_s"] is not None, w
     for start, end, target in ((50.0, 60.0, 120.0), (90.0, 100.0, 60.0)):
@@ -101,28 +101,26 @@ def test_with_disturbance_rejection_each_plateau_is_reached_without_residual_osc
 
 
 @pytest.mark.parametrize(
-    "scenario",
-    [
-        "paper-b",
-        pytest.param(
-            "paper-c",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason=(
-                    "paper-c re-sticks once (≈30.9 s) in the first swing after the "
-                    "break-away: the BHA overshoots to ≈220 rpm on the released twist "
-                    "(static 25 kN·m vs kinetic 15.6 kN·m against a 30 kN·m limit) and "
-                    "the braking that follows takes it to zero; every λ swept does"
-                ),
-            ),
-        ),
-    ],
+    ("scenario", "break_mode"),
+    [("paper-b", "speed"), ("paper-b", "torque"), ("paper-c", "speed")],
 )
-def test_with_disturbance_rejection_no_stick_slip_after_the_initial_release(scenario):
-    result, m = run(scenario, *DR)
+def test_with_disturbance_rejection_no_stick_slip_after_the_initial_release(
+    scenario, break_mode
+):
+    result, m = run(
+        scenario, "controller.disturbance_rejection=true", f"controller.break_mode={break_mode}"
+    )
     released = release_time_s(result)
     after = [t for t in m["stick_slip_times_s"] if t > released]
     assert after == [], f"released at {released:.2f} s, re-stuck at {after}"
+
+
+def test_without_the_release_hold_c_re_sticks_in_the_first_swing():
+    # the hold is what removes the re-stick: with the law in charge from the release it
+    # brakes at the limit on the predicted surge and the back-swing stops the BHA
+    result, m = run("paper-c", *DR, "controller.release_hold_s=0")
+    released = release_time_s(result)
+    assert [t for t in m["stick_slip_times_s"] if t > released], m["stick_slip_times_s"]
 
 
 @pytest.mark.parametrize("scenario", ["paper-b", "paper-c"])
