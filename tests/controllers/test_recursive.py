@@ -104,9 +104,7 @@ def test_with_disturbance_rejection_each_plateau_is_reached_without_residual_osc
     ("scenario", "break_mode"),
     [("paper-b", "speed"), ("paper-b", "torque"), ("paper-c", "speed")],
 )
-def test_with_disturbance_rejection_no_stick_slip_after_the_initial_release(
-    scenario, break_mode
-):
+def test_with_disturbance_rejection_no_stick_slip_after_the_initial_release(scenario, break_mode):
     result, m = run(
         scenario, "controller.disturbance_rejection=true", f"controller.break_mode={break_mode}"
     )
