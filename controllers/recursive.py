@@ -59,7 +59,8 @@ the next one, from the bottom up:
   ``t_tot`` after the release (:attr:`~controllers.base.ControllerParams.release_hold_s`,
   default :attr:`Recursive.default_release_hold_s`).  Measured (paper-c, speed break,
   state feedback): holds of 0.6-1.05 s still re-stick, 1.1-1.8 s do not (window-1
-  residual 1.3-2.3 rpm), 0 s re-sticks; holding the top speed instead of the torque
+  residual 1.5-2.1 rpm; t_tot = 1.15 s: 1.3 rpm, only 4-9 % above the threshold), 0 s
+  re-sticks; holding the top speed instead of the torque
   works from 1.0 s with more overshoot.  The d correction is frozen during the hold.
 
 Measurements

@@ -54,4 +54,5 @@ expect_fail:
     torque_lsb_nm: 1000
     reason: "10 ms with 1000 N.m steps: residual 6.2 rpm > 5"
   - controller: recursive
-    reason: "one stick-slip event at every point (before the release, as in the paper campaign); the residual stays below 1.6 rpm up to 20 ms, 10-15 rpm at 30 ms, diverges from 50 ms"
+    latency_ms: [30, 50, 100]
+    reason: "residual 7.6-9.6 rpm at 30 ms (0.3-0.6 rpm up to 20 ms); stick-slip and divergence from 50 ms"
