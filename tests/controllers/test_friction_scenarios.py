@@ -1,9 +1,10 @@
 """Scenarios B and C (side-force friction): the switching-mode disturbance rejection.
 
 With it, ``ztorque_ff`` and ``mid`` reach both plateaus with no stick-slip event after the
-initial release; without it, or with the stiff PI, the metrics are measurably worse.  C
-runs with the adjustments of :data:`bench.compare.DR_TUNING` (the paper low-pass filters
-the control input in C); there the first plateau's residual oscillation stays above 5 rpm
+initial release (the recursive law: ``tests/controllers/test_recursive.py``); without it,
+or with the stiff PI, the metrics are measurably worse.  C runs with the adjustments of
+:data:`bench.compare.DR_TUNING` (the paper low-pass filters the control input in C); there
+the first plateau's residual oscillation stays above 5 rpm
 (see :func:`test_c_residual_below_5_rpm`).
 """
 
@@ -49,9 +50,10 @@ def test_b_residual_below_5_rpm_on_both_plateaus(name):
 @pytest.mark.xfail(
     strict=True,
     reason="C, first plateau (50-60 s): ztorque_ff 6.8 rpm, mid 7.4 rpm peak-to-peak "
-    "(second plateau 2.5 / 2.4 rpm): the release surge (BHA to ~230 rpm) leaves a slow "
-    "settling tail and high modes (1-7 Hz) the plant barely damps (0.05/s); the 30 kN·m "
-    "limit, 5 kN·m above C's 25 kN·m break-away, keeps the drive from absorbing faster",
+    "(second plateau 2.5 / 2.4 rpm): the release surge (BHA to ~230 rpm) excites 1-7 Hz "
+    "modes the plant damps at k_t/2 = 0.025/s, and neither law can absorb them at the top "
+    "(the recursive law, which predicts the upgoing waves, does: 1.3 rpm); mid also "
+    "keeps a slow tail",
 )
 @pytest.mark.parametrize("name", TRACKERS)
 def test_c_residual_below_5_rpm(name):
