@@ -232,3 +232,33 @@ def test_socketcan_vcan0_carries_frames():
         a.shutdown()
         b.shutdown()
     assert got is not None and bytes(got.data) == b"abcdefgh"
+
+
+class _PeerGoneBus(can.BusABC):
+    """A bus whose connection the peer has already closed: shutting it down raises
+    ENOTCONN before the bus marks itself shut, as python-can-remote's client does."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="peer-gone")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("peer gone")
+
+    def _recv_internal(self, timeout: float | None):
+        return None, False
+
+    def shutdown(self) -> None:
+        raise OSError(107, "Transport endpoint is not connected")
+
+
+def test_closing_a_port_whose_peer_hung_up_first_is_clean(caplog):
+    from drivers.codec import Codec
+    from drivers.port import Port
+
+    bus = _PeerGoneBus()
+    port = Port(bus, Codec(0), node="controller", own_bus=True)
+    with caplog.at_level("DEBUG", logger="drivers.port"):
+        port.close()
+        port.close()  # idempotent
+    assert bus._is_shutdown  # python-can's finaliser will not try (and warn) again
+    assert "peer closed" in caplog.text
