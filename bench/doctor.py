@@ -100,6 +100,8 @@ def _round_trip_ms(session: Any, count: int = 50) -> float:
     """Median time for a frame to go from one member to another and back, ms."""
     import can
 
+    from drivers.bus import close_bus
+
     a, b = session.open(), session.open()
     try:
         samples = []
@@ -114,8 +116,8 @@ def _round_trip_ms(session: Any, count: int = 50) -> float:
                 raise BenchError(f"no frame came back through {session.spec} within 2 s")
             samples.append(time.perf_counter() - t0)
     finally:
-        a.shutdown()
-        b.shutdown()
+        close_bus(a)
+        close_bus(b)
     samples.sort()
     return samples[len(samples) // 2] * 1e3
 

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
 def _timing(mcap: Path, span_s: float, fifo: bool) -> dict[str, Any]:
     from bench.logread import open_log
     from bench.replay import FramePlayer, realtime_priority, recorded_frames
-    from drivers.bus import BusSession
+    from drivers.bus import BusSession, close_bus
 
     frames = recorded_frames(open_log(mcap)).window(0.0, span_s)
     with BusSession("remote") as session:
@@ -108,8 +108,8 @@ def _timing(mcap: Path, span_s: float, fifo: bool) -> dict[str, Any]:
                 if msg is not None:
                     got.append(msg)
         finally:
-            rx.shutdown()
-            tx.shutdown()
+            close_bus(rx)
+            close_bus(tx)
     stamps = np.array([m.timestamp for m in got])
     error_us = np.abs(np.diff(stamps) - np.diff(frames.t_ns[: len(got)]) / 1e9) * 1e6
     return {

@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _frames(args: argparse.Namespace, log: RunLog) -> int:
     from bench.replay import FramePlayer, realtime_priority, recorded_frames
-    from drivers.bus import BusSession
+    from drivers.bus import BusSession, close_bus
 
     if args.overrides or args.expect_identical or args.csv or args.json:
         raise ConfigError("--set, --expect-identical, --csv and --json go with --controller")
@@ -104,7 +104,7 @@ def _frames(args: argparse.Namespace, log: RunLog) -> int:
                 )
                 stats = player.play()
         finally:
-            bus.shutdown()
+            close_bus(bus)
     print(
         f"{stats.frames} frames in {stats.wall_s:.2f} s ({stats.loops} pass"
         f"{'es' if stats.loops != 1 else ''}); lateness p50 {stats.lateness_p50_us:.0f} µs, "

@@ -375,21 +375,15 @@ class Controller(ABC):
     def _switch(self, meas: Measurement, t_s: float) -> None:
         ahead = self.context.reference.value(t_s + self.preview_s)
         if self._mode is Mode.WAIT and abs(ahead) > self._release_rad_s:
-            # nothing to break on a frictionless string: straight to mode 2
-            self._mode = Mode.BREAK if self._break_torque_nm > 0 else Mode.CANCEL
-            if self._mode is Mode.CANCEL:
-                self._begin_cancel(meas, t_s)
+            if self._break_torque_nm > 0:
+                self._mode = Mode.BREAK
+            else:  # nothing to break on a frictionless string: straight to mode 2
+                self._release(t_s, hold_s=0.0)
         if self._mode is Mode.BREAK and abs(self._downhole_speed_rad_s(meas)) > self._release_rad_s:
-            self._mode = Mode.CANCEL
-            hold = self.release_hold_s
-            if hold > 0:
-                self._d_hat_nm = self._kinetic_nm
-                self._hold_until_s = t_s + hold
-            else:
-                self._begin_cancel(meas, t_s)
-        elif self._hold_until_s is not None and t_s >= self._hold_until_s:
+            self._release(t_s, self.release_hold_s)
+        if self._hold_until_s is not None and t_s >= self._hold_until_s:
             self._hold_until_s = None
-            self._begin_cancel(meas, t_s)
+            self._enter_cancel(t_s)
         if self._mode is Mode.CANCEL and self.disturbance_source == "truth":
             friction = meas.disturbance_nm - self._viscous_nm_per_rad_s * meas.omega_dh_rad_s
             self._truth_d_nm = (
@@ -410,6 +404,9 @@ class Controller(ABC):
         u = meas.tau_td_nm + inertia * BREAK_SPEED_BANDWIDTH_RAD_S * (target - meas.omega_td_rad_s)
         return min(u, self._break_torque_nm)
 
-    def _begin_cancel(self, meas: Measurement, t_s: float) -> None:
+    def _release(self, t_s: float, hold_s: float) -> None:
+        """Mode 2 begins at ``t_s`` with d̂ = the kinetic torque; the law takes over (and
+        :meth:`_enter_cancel` is called) ``hold_s`` later, at once for 0."""
+        self._mode = Mode.CANCEL
         self._d_hat_nm = self._kinetic_nm
-        self._enter_cancel(t_s)
+        self._hold_until_s = t_s + hold_s

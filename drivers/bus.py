@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import logging
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import BusError, ConfigError, UnknownNameError
+
+logger = logging.getLogger(__name__)
 
 #: The three commands that create vcan0 (need root).
 VCAN_SETUP = (
@@ -171,7 +174,7 @@ def _opener(name: str) -> Callable[[BusSpec], Any]:
 
 
 def open_bus(spec: str | BusSpec) -> Any:
-    """Open a python-can bus (the caller shuts it down).
+    """Open a python-can bus (the caller closes it with :func:`close_bus`).
 
     ``auto`` is resolved here; a ``remote`` without an address needs a server: use
     :class:`BusSession`, which starts one.
@@ -192,6 +195,24 @@ def open_bus(spec: str | BusSpec) -> Any:
             "its nodes 'remote:127.0.0.1:PORT'"
         )
     return _opener(spec.interface)(spec)
+
+
+def close_bus(bus: Any) -> None:
+    """Shut a python-can bus down, also when its peer has closed the connection first.
+
+    A ``remote`` client whose relay went away (the node hosting it finished before us)
+    raises ENOTCONN from python-can-remote's websocket close, before the bus marks itself
+    shut: nothing is left to close on our side, so it is marked shut here, and
+    python-can's finaliser does not try (and warn) again.
+    """
+    try:
+        bus.shutdown()
+    except OSError as err:
+        channel = getattr(bus, "channel_info", type(bus).__name__)
+        logger.debug("%s: shutdown after the peer closed: %s", channel, err)
+        import can
+
+        can.BusABC.shutdown(bus)
 
 
 def _can_bus(spec: BusSpec, **extra: Any) -> Any:

@@ -298,14 +298,9 @@ class Port:
     def close(self) -> None:
         """Shut the bus down if this port owns it."""
         if not self._closed and self.own_bus:
-            try:
-                self.bus.shutdown()
-            except OSError as err:
-                # the peer closed the connection first (a node that hosts the relay and
-                # finished before us): nothing is left to close on our side; mark the bus
-                # shut so that python-can's finaliser does not try again
-                logger.debug("%s: shutdown after the peer closed: %s", self._bus_name(), err)
-                can.BusABC.shutdown(self.bus)
+            from drivers.bus import close_bus
+
+            close_bus(self.bus)
         self._closed = True
 
     def __enter__(self) -> Port:

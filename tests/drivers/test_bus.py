@@ -257,7 +257,7 @@ def test_closing_a_port_whose_peer_hung_up_first_is_clean(caplog):
 
     bus = _PeerGoneBus()
     port = Port(bus, Codec(0), node="controller", own_bus=True)
-    with caplog.at_level("DEBUG", logger="drivers.port"):
+    with caplog.at_level("DEBUG", logger="drivers.bus"):
         port.close()
         port.close()  # idempotent
     assert bus._is_shutdown  # python-can's finaliser will not try (and warn) again
