@@ -8,19 +8,17 @@ the handshake and the timeouts are :mod:`drivers.handshake`.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from bench.errors import BenchError
 from controllers.base import SURFACE, TRUTH, Controller, Measurement
 from drivers.handshake import ControlLaw, ControllerConfig, ControllerRole, MeasurementFrame
 from drivers.impairments import LinkImpairments
 from drivers.port import Port, Tap, open_port
-from drivers.runtime import NodeLoop
+from drivers.runtime import NodeLoop, node_parser, run_node_process
 
 logger = logging.getLogger(__name__)
 
@@ -131,25 +129,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m controllers.node SCENARIO --bus SPEC [--controller NAME]``."""
     from bench.config import load_scenario
 
-    parser = argparse.ArgumentParser(prog="python -m controllers.node", description=__doc__)
-    parser.add_argument("scenario")
-    parser.add_argument("--bus", required=True, help="bus config string (remote:HOST:PORT, …)")
+    parser = node_parser("controllers.node", __doc__)
     parser.add_argument("--controller", help="controller name (default: the scenario's)")
-    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    parser.add_argument("--node-offset", type=int, default=0)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    try:
+
+    def run() -> None:
         scenario = load_scenario(args.scenario)
         if args.controller:
             scenario = scenario.with_controller(args.controller)
         run_controller_node(args.bus, scenario, clock=args.clock, node_offset=args.node_offset)
-    except BenchError as err:
-        sys.stderr.write(f"controller node: {err}\n")
-        return err.exit_code
-    except KeyboardInterrupt:
-        return 130
-    return 0
+
+    return run_node_process("controller", run)
 
 
 if __name__ == "__main__":

@@ -17,8 +17,10 @@ Only the transport changes.
 
 from __future__ import annotations
 
+import argparse
 import enum
 import logging
+import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
@@ -316,3 +318,41 @@ def describe_loop(loop: NodeLoop) -> dict[str, Any]:
         "frames_tx": port.frames_tx,
         "faults": port.faults.as_dict(),
     }
+
+
+# ---------------------------------------------------------------------- node processes
+def node_parser(module: str, description: str | None) -> argparse.ArgumentParser:
+    """The command line every node process takes: ``SCENARIO --bus SPEC [--clock]
+    [--node-offset]``; the node adds its own options.
+
+    Parameters
+    ----------
+    module : str
+        The node's module, for ``prog`` (``python -m MODULE``).
+    description : str or None
+        The help text (the module docstring).
+    """
+    parser = argparse.ArgumentParser(prog=f"python -m {module}", description=description)
+    parser.add_argument("scenario")
+    parser.add_argument("--bus", required=True, help="bus config string (remote:HOST:PORT, …)")
+    parser.add_argument("--clock", choices=tuple(CLOCK_CODES), default="lockstep")
+    parser.add_argument("--node-offset", type=int, default=0)
+    return parser
+
+
+def run_node_process(node: str, body: Callable[[], object]) -> int:
+    """Run a node process's ``body`` with INFO logging; the process's exit code.
+
+    Returns 0, or a :class:`~bench.errors.BenchError`'s exit code after one
+    ``"NODE node: error"`` line on stderr (no traceback: the orchestrator shows it), or
+    130 on Ctrl-C.
+    """
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    try:
+        body()
+    except BenchError as err:
+        sys.stderr.write(f"{node} node: {err}\n")
+        return err.exit_code
+    except KeyboardInterrupt:
+        return 130
+    return 0

@@ -9,17 +9,15 @@ process (:func:`drivers.runtime.run_in_process` over ``virtual``).
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from bench.errors import BenchError
 from drivers.handshake import PlantConfig, PlantRole, StepRecord, plant_role
 from drivers.impairments import LinkImpairments
 from drivers.port import Port, Tap, open_port
-from drivers.runtime import NodeLoop
+from drivers.runtime import NodeLoop, node_parser, run_node_process
 from plant_emulator.model import DrillStringPlant
 
 logger = logging.getLogger(__name__)
@@ -114,17 +112,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m plant_emulator.node SCENARIO --bus SPEC``: one plant node."""
     from bench.config import load_scenario
 
-    parser = argparse.ArgumentParser(prog="python -m plant_emulator.node", description=__doc__)
-    parser.add_argument("scenario")
-    parser.add_argument("--bus", required=True, help="bus config string (remote:HOST:PORT, …)")
-    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    parser.add_argument("--node-offset", type=int, default=0)
+    parser = node_parser("plant_emulator.node", __doc__)
     parser.add_argument("--start", choices=("command", "peer", "now"), default="command")
     parser.add_argument("--watchdog-ms", type=float, default=100.0)
     parser.add_argument("--duration", type=float, help="s (default: the scenario's)")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    try:
+
+    def run() -> None:
         scenario = load_scenario(args.scenario)
         overrides: dict[str, Any] = {"start": args.start, "watchdog_s": args.watchdog_ms / 1e3}
         if args.duration is not None:
@@ -132,12 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         run_plant_node(
             args.bus, scenario, clock=args.clock, node_offset=args.node_offset, **overrides
         )
-    except BenchError as err:
-        sys.stderr.write(f"plant node: {err}\n")
-        return err.exit_code
-    except KeyboardInterrupt:
-        return 130
-    return 0
+
+    return run_node_process("plant", run)
 
 
 if __name__ == "__main__":
