@@ -46,7 +46,6 @@ from drivers.runtime import NodeState, Role
 
 logger = logging.getLogger(__name__)
 
-NS_PER_S = 1_000_000_000
 SEQ_MODULO = 16
 MODE_DISABLED = 0
 MODE_TORQUE = 1
@@ -249,9 +248,16 @@ class PlantRole(Role):
     def _on_command(self, frame: DecodedFrame, now_ns: int) -> None:
         raise NotImplementedError
 
-    def _record(
-        self, torque: float, now_ns: int, rx_ns: int | None, deadline_ns: int | None = None
+    def _advance(
+        self,
+        torque: float,
+        periods: int,
+        now_ns: int,
+        rx_ns: int | None,
+        deadline_ns: int | None = None,
     ) -> None:
+        """Record step k with ``torque``, hold it over ``periods`` periods, and move k on;
+        ``done`` once the configured steps are run."""
         if self.on_step is not None:
             self.on_step(
                 StepRecord(
@@ -265,6 +271,10 @@ class PlantRole(Role):
                     deadline_ns,
                 )
             )
+        self.output = self.plant.step(torque, periods * self.config.period_s)
+        self.k += periods
+        if self.config.steps is not None and self.k >= self.config.steps:
+            self.done = True
 
     def _send_step(self) -> list[Any]:
         """Send PLANT_TRUTH(k) and PLANT_MEAS(k); returns the messages put on the bus."""
@@ -316,9 +326,6 @@ class PlantRole(Role):
 class LockstepPlant(PlantRole):
     """The plant side of the lockstep handshake."""
 
-    def _start(self, now_ns: int) -> None:
-        self._begin_step(now_ns)
-
     def __init__(
         self,
         port: Port,
@@ -332,6 +339,9 @@ class LockstepPlant(PlantRole):
         self._messages: list[Any] = []
         self._retry_at = 0
         self._give_up_at = 0
+
+    def _start(self, now_ns: int) -> None:
+        self._begin_step(now_ns)
 
     def _begin_step(self, now_ns: int) -> None:
         self._messages = self._send_step()
@@ -361,13 +371,9 @@ class LockstepPlant(PlantRole):
         self.commands_accepted += 1
         held = self.port.admit(frame, self.k * self.period_ns).values
         torque = float(held["torque"]) if held["mode"] == MODE_TORQUE else 0.0
-        self._record(torque, now_ns, now_ns)
-        self.output = self.plant.step(torque, self.config.period_s)
-        self.k += 1
-        if self.config.steps is not None and self.k >= self.config.steps:
-            self.done = True
-            return
-        self._begin_step(now_ns)
+        self._advance(torque, 1, now_ns, now_ns)
+        if not self.done:
+            self._begin_step(now_ns)
 
     def next_wakeup_ns(self) -> int | None:
         if not self.started or self.done:
@@ -429,16 +435,12 @@ class RealtimePlant(PlantRole):
         self._watchdog(deadline)
         have = self.last_valid_ns is not None and not self.watchdog_tripped
         torque = self.held_torque if have else 0.0
-        self._record(torque, now_ns, self.last_valid_ns, deadline)
-        self.output = self.plant.step(torque, periods * self.config.period_s)
-        self.k += periods
+        self._advance(torque, periods, now_ns, self.last_valid_ns, deadline)
         if self._late is not None:  # arrived after the deadline: counts from now on
             self._take(*self._late)
             self._late = None
-        if self.config.steps is not None and self.k >= self.config.steps:
-            self.done = True
-            return
-        self._send_step()
+        if not self.done:
+            self._send_step()
 
     def _watchdog(self, deadline_ns: int) -> None:
         since = self.last_valid_ns if self.last_valid_ns is not None else self._started_ns
