@@ -36,7 +36,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.remote_server import ServedInThread
+from drivers.remote_server import LOOPBACK, ServedInThread, check_loopback
 
 logger = logging.getLogger(__name__)
 
@@ -151,8 +151,6 @@ class RelayServer:
     """
 
     def __init__(self, host: str, port: int = 0, channel: str = "drillbench-relay") -> None:
-        from drivers.remote_server import check_loopback
-
         check_loopback(host)
         self.channel = channel
         self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -373,8 +371,7 @@ class RelayServer:
         if kind == "bus_request":
             client.joined = True
             info = f"drillbench relay channel {self.channel!r}"
-            reply = json.dumps({"type": "bus_response", "payload": {"channel_info": info}})
-            self._send(client, frame_bytes(_TEXT, reply.encode()))
+            self._send_event(client, "bus_response", {"channel_info": info})
         elif kind == "message":
             try:
                 binary = _json_to_binary(event["payload"])
@@ -390,7 +387,10 @@ class RelayServer:
                 self._tasks.pop(task_id, None)
 
     def _error(self, client: _Client, text: str) -> None:
-        reply = json.dumps({"type": "error", "payload": text})
+        self._send_event(client, "error", text)
+
+    def _send_event(self, client: _Client, kind: str, payload: Any) -> None:
+        reply = json.dumps({"type": kind, "payload": payload})
         self._send(client, frame_bytes(_TEXT, reply.encode()))
 
     def _relay(self, sender: _Client, message: bytes) -> None:
@@ -461,10 +461,9 @@ class RelayServerThread(ServedInThread):
         Name reported to clients.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0, channel: str | None = None) -> None:
+    def __init__(self, host: str = LOOPBACK, port: int = 0, channel: str | None = None) -> None:
         self.channel = channel or "drillbench-relay"
         self._server = RelayServer(host, port, self.channel)
-        self.host, self.port = self._server.server_address
         self._serve("can-relay")
 
     def _close_server(self) -> None:

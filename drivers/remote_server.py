@@ -32,7 +32,7 @@ import tempfile
 import threading
 import time
 import uuid
-from typing import Any
+from typing import Any, Self
 
 from bench.errors import BusError, ConfigError
 
@@ -71,15 +71,39 @@ def _make_server(host: str, port: int, channel: str) -> Any:
     return server
 
 
-class ServedInThread:
+def _unique_channel() -> str:
+    return f"drillbench-remote-{uuid.uuid4().hex[:8]}"
+
+
+class _LoopbackServer:
+    """What clients need of a server of the bench: its address, and ``with`` to close it."""
+
+    host: str
+    port: int
+
+    @property
+    def url(self) -> str:
+        """What clients pass as ``channel`` with ``interface='remote'``."""
+        return f"ws://{self.host}:{self.port}/"
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class ServedInThread(_LoopbackServer):
     """A socketserver-style server (``serve_forever``/``shutdown``) in a daemon thread of
     this process; subclasses build ``self._server`` and call :meth:`_serve`."""
 
     _server: Any
-    host: str
-    port: int
 
     def _serve(self, name: str) -> None:
+        self.host, self.port = self._server.server_address[:2]
         self._thread = threading.Thread(
             target=self._server.serve_forever,
             kwargs={"poll_interval": 0.05},
@@ -87,11 +111,6 @@ class ServedInThread:
             daemon=True,
         )
         self._thread.start()
-
-    @property
-    def url(self) -> str:
-        """What clients pass as ``channel`` with ``interface='remote'``."""
-        return f"ws://{self.host}:{self.port}/"
 
     def _close_server(self) -> None:
         self._server.server_close()
@@ -102,12 +121,6 @@ class ServedInThread:
             self._server.shutdown()
             self._thread.join(5)
         self._close_server()
-
-    def __enter__(self) -> ServedInThread:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 class RemoteServerThread(ServedInThread):
@@ -124,13 +137,12 @@ class RemoteServerThread(ServedInThread):
     """
 
     def __init__(self, host: str = LOOPBACK, port: int = 0, channel: str | None = None) -> None:
-        self.channel = channel or f"drillbench-remote-{uuid.uuid4().hex[:8]}"
+        self.channel = channel or _unique_channel()
         self._server = _make_server(host, port, self.channel)
-        self.host, self.port = self._server.server_address[:2]
         self._serve("can-remote-server")
 
 
-class RemoteServerProcess:
+class RemoteServerProcess(_LoopbackServer):
     """The loopback server in a child process (the default: its own GIL).
 
     The child exits when this object is closed, when its stdin closes (the parent
@@ -159,7 +171,7 @@ class RemoteServerProcess:
         check_loopback(host)
         if impl not in IMPLEMENTATIONS:
             raise ConfigError(f"remote server: impl must be one of {IMPLEMENTATIONS}, got {impl!r}")
-        self.channel = f"drillbench-remote-{uuid.uuid4().hex[:8]}"
+        self.channel = _unique_channel()
         self.impl = impl
         cmd = [
             sys.executable,
@@ -214,11 +226,6 @@ class RemoteServerProcess:
             raise BusError(f"the remote CAN server did not start within {timeout_s} s: {tail[0]}")
         return json.loads(line)
 
-    @property
-    def url(self) -> str:
-        """What clients pass as ``channel`` with ``interface='remote'``."""
-        return f"ws://{self.host}:{self.port}/"
-
     def alive(self) -> bool:
         """True while the server process runs."""
         return self._proc.poll() is None
@@ -240,12 +247,6 @@ class RemoteServerProcess:
         if proc.stdout is not None:
             proc.stdout.close()
         self._stderr.close()
-
-    def __enter__(self) -> RemoteServerProcess:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def main(argv: list[str] | None = None) -> int:
