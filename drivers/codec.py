@@ -258,6 +258,7 @@ class Codec:
         self.database = load_database(dbc_path)
         frames: dict[str, FrameSpec] = {}
         self._messages: dict[str, Any] = {}
+        self._value_signals: dict[str, frozenset[str]] = {}  # what encode() takes, per frame
         self._by_id: dict[int, str] = {}
         self._bases: set[int] = set()
         for msg in self.database.messages:
@@ -278,6 +279,7 @@ class Codec:
                 comment=msg.comment or "",
             )
             self._messages[msg.name] = msg
+            self._value_signals[msg.name] = frozenset(signals) - {CRC_SIGNAL}
             self._by_id[frame_id] = msg.name
             self._bases.add(msg.frame_id)
         self.frames: Mapping[str, FrameSpec] = frames
@@ -329,7 +331,7 @@ class Codec:
             the signal counts, or not one of its choices.
         """
         spec = self._frame(name)
-        expected = set(spec.signals) - {CRC_SIGNAL}
+        expected = self._value_signals[name]
         given = set(values)
         if given != expected:
             missing = sorted(expected - given)

@@ -56,6 +56,8 @@ PATHS = ("command", "measurement")
 CLOCKS = ("lockstep", "realtime")
 #: What a path holds before its first sample is released.
 _INITIAL = {"command": "zero", "measurement": "first"}
+#: The :class:`PathImpairment` setting that quantises each quantity.
+_LSB_SETTING = {"torque": "torque_lsb_nm", "speed": "speed_lsb_rad_s"}
 
 NS_PER_S = 1_000_000_000
 
@@ -169,14 +171,13 @@ class Link:
             spec = codec.spec(frame)
             lsb: dict[str, float] = {}
             bounds: dict[str, tuple[float, float]] = {}
-            for sig_name in spec.content_signals():
+            content = spec.content_signals()
+            for sig_name in content:
                 sig = spec.signals[sig_name]
-                step = {"torque": imp.torque_lsb_nm, "speed": imp.speed_lsb_rad_s}.get(
-                    sig.quantity or "", 0.0
-                )
+                what = _LSB_SETTING.get(sig.quantity or "")
+                step = getattr(imp, what) if what is not None else 0.0
                 if step <= 0:
                     continue
-                what = "torque_lsb_nm" if sig.quantity == "torque" else "speed_lsb_rad_s"
                 if step < sig.resolution * (1 - 1e-9):
                     raise ConfigError(
                         f"link.{path}.{what}={step} is finer than the wire resolution "
@@ -196,7 +197,7 @@ class Link:
                 path=path,
                 impairment=imp,
                 rng=random.Random(f"drillbench-link:{impairments.seed}:{path}"),
-                content=spec.content_signals(),
+                content=content,
                 lsb=lsb,
                 bounds=bounds,
                 latency_ns=seconds_to_ns(imp.latency_s),

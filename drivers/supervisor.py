@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 from bench.errors import HandshakeTimeoutError
 from drivers.codec import DecodedFrame
+from drivers.link import seconds_to_ns
 from drivers.port import Port
 from drivers.runtime import CLOCK_CODES, BenchCommand, NodeState
 
-NS_PER_S = 1_000_000_000
 #: Heartbeat frame of each node.
 HEARTBEATS = {
     "HEARTBEAT_PLANT": "plant",
@@ -66,7 +66,7 @@ class Supervisor:
         self.on_frame = on_frame
         self.nodes: dict[str, NodeStatus] = {}
         self.state = NodeState.READY
-        self._hb_ns = round(heartbeat_s * NS_PER_S)
+        self._hb_ns = seconds_to_ns(heartbeat_s)
         self._next_hb = 0
         self._alive = 0
         self._counter = 0
@@ -95,7 +95,7 @@ class Supervisor:
 
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         """Poll until ``predicate()`` holds; :class:`HandshakeTimeoutError` after ``timeout_s``."""
-        deadline = time.monotonic_ns() + round(timeout_s * NS_PER_S)
+        deadline = time.monotonic_ns() + seconds_to_ns(timeout_s)
         while not predicate():
             now = time.monotonic_ns()
             if now >= deadline:

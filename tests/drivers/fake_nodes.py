@@ -34,7 +34,7 @@ from drivers.handshake import (
     plant_role,
 )
 from drivers.impairments import LinkImpairments, PathImpairment
-from drivers.link import Link
+from drivers.link import Link, seconds_to_ns
 from drivers.port import Port
 from drivers.runtime import NodeLoop
 from drivers.supervisor import Supervisor
@@ -265,7 +265,7 @@ class Bench:
     ) -> int:
         """Poll the bus until ``count`` frames satisfy ``predicate``; monotonic ns then."""
         seen = 0
-        deadline = time.monotonic_ns() + round(timeout_s * 1e9)
+        deadline = time.monotonic_ns() + seconds_to_ns(timeout_s)
         while seen < count:
             if time.monotonic_ns() >= deadline:
                 raise AssertionError(f"only {seen} of {count} expected frames in {timeout_s} s")
