@@ -54,11 +54,19 @@ def _run_lockstep(
         "handshake_timeout_s": 20.0,
     }
     ctrl_cfg = {"period_s": PERIOD, "clock": "lockstep", "handshake_timeout_s": 20.0}
-    with bench(bus) as b:
-        plant = b.spawn("plant", role="plant", config=plant_cfg, link=link, paths=plant_paths)
-        ctrl = b.spawn(
-            "controller", role="controller", config=ctrl_cfg, law=law, link=link, paths=ctrl_paths
-        )
+    return _run_pair(
+        bus,
+        "lockstep",
+        {"config": plant_cfg, "link": link, "paths": plant_paths},
+        {"config": ctrl_cfg, "law": law, "link": link, "paths": ctrl_paths},
+    )
+
+
+def _run_pair(bus, clock, plant_job, ctrl_job):
+    """Run a plant and a controller node (``spawn`` arguments) to the end; both results."""
+    with bench(bus, clock=clock) as b:
+        plant = b.spawn("plant", role="plant", **plant_job)
+        ctrl = b.spawn("controller", role="controller", **ctrl_job)
         b.supervisor.wait_ready(timeout_s=START_TIMEOUT_S)
         b.supervisor.start()
         p = plant.result(RESULT_TIMEOUT_S)
@@ -120,15 +128,12 @@ def test_realtime_latency_is_the_configured_one_within_one_period(bus):
     link = LinkImpairments(command=PathImpairment(latency_s=latency))
     plant_cfg = {"period_s": period, "steps": steps, "clock": "realtime", "watchdog_s": 5 * latency}
     ctrl_cfg = {"period_s": period, "clock": "realtime", "handshake_timeout_s": 20.0}
-    with bench(bus, clock="realtime") as b:
-        plant = b.spawn("plant", role="plant", config=plant_cfg, link=link, paths=["command"])
-        ctrl = b.spawn("controller", role="controller", config=ctrl_cfg, law="ramp")
-        b.supervisor.wait_ready(timeout_s=START_TIMEOUT_S)
-        b.supervisor.start()
-        p = plant.result(RESULT_TIMEOUT_S)
-        c = ctrl.result(RESULT_TIMEOUT_S)
-    assert p["ok"], p.get("trace")
-    assert c["ok"], c.get("trace")
+    p, _ = _run_pair(
+        bus,
+        "realtime",
+        {"config": plant_cfg, "link": link, "paths": ["command"]},
+        {"config": ctrl_cfg, "law": "ramp"},
+    )
     # The torque applied over step j came from the measurement of step torque/10.
     lags = [(r[0] - r[1] / 10.0) * period for r in p["records"] if r[1] > 0]
     assert len(lags) > steps // 2
