@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import LogFormatError
+from bench.mcap_schema import PLANT_FIELDS
 from bench.recording import LOG_FORMAT_VERSION, MCAP_FILE, TOPICS
 
 #: The 8 bytes every MCAP file starts with.
@@ -550,19 +551,7 @@ class RunLog:
             p = self.table(TOPICS["plant"])
             order = np.argsort(p["step"], kind="stable")
             step = p["step"][order]
-            cols = {
-                k: p[k][order]
-                for k in (
-                    "t_s",
-                    "omega_ref_rad_s",
-                    "omega_td_rad_s",
-                    "omega_dh_rad_s",
-                    "tau_td_nm",
-                    "tau_motor_nm",
-                    "disturbance_nm",
-                    "stuck_fraction",
-                )
-            }
+            cols = {k: p[k][order] for k in PLANT_FIELDS[1:]}  # RunResult's columns, after step
         elif self.has(TOPICS["io"]):
             io = self.table(TOPICS["io"])
             order = np.argsort(io["step"], kind="stable")
@@ -589,8 +578,7 @@ class RunLog:
         internals: dict[str, np.ndarray] = {}
         if self.has(TOPICS["internals"]):
             c = self.table(TOPICS["internals"])
-            index = {int(s): i for i, s in enumerate(step)}
-            rows = np.array([index.get(int(s), -1) for s in c["step"]], dtype=np.int64)
+            rows = step_rows(step, c["step"])
             ok = rows >= 0
             compute[rows[ok]] = c["compute_ns"][ok]
             for name, values in c.columns.items():
@@ -615,6 +603,15 @@ class RunLog:
             internals=internals,
             completed=self.status == "completed" and not self.truncated,
         )
+
+
+def step_rows(steps: np.ndarray, wanted: Sequence[int] | np.ndarray) -> np.ndarray:
+    """The row of each ``wanted`` step in ``steps`` (the last one if repeated), -1 if absent.
+
+    Lines one topic's messages up with another's by their ``step`` field (int64 array).
+    """
+    index = {int(s): i for i, s in enumerate(steps)}
+    return np.array([index.get(int(s), -1) for s in wanted], dtype=np.int64)
 
 
 def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:

@@ -31,7 +31,14 @@ from pathlib import Path
 import can
 
 from bench.config import load_scenario
-from bench.recording import BusStats, PlantTruth, Recorder, RunInfo, simulation_observer
+from bench.recording import (
+    BusStats,
+    PlantTruth,
+    Recorder,
+    RunInfo,
+    plant_truth,
+    simulation_observer,
+)
 from bench.simulate import StepSample, simulate
 from drivers.codec import Codec
 
@@ -149,23 +156,10 @@ def _loop_child(conn, sim_s: float) -> None:
     scenario = load_scenario("paper-c")
     frames = _Frames(scenario.control_period_s)
     batch: list = []
-    names: tuple[str, ...] = ()
 
     def observe(sample: StepSample) -> None:
-        nonlocal names
-        out = sample.output
         msgs = [(m.arbitration_id, bytes(m.data), m.timestamp) for m, _ in frames.step(sample)]
-        truth = (
-            sample.step,
-            sample.t_s,
-            sample.omega_ref_rad_s,
-            out.omega_td_rad_s,
-            out.omega_dh_rad_s,
-            out.tau_td_nm,
-            sample.tau_motor_nm,
-            out.disturbance_nm,
-            out.stuck_fraction,
-        )
+        truth = tuple(plant_truth(sample))  # a plain tuple on the pipe, as a side channel's
         terms = dict(sample.internals)
         profile = None
         if sample.step % 10 == 0:
@@ -286,34 +280,61 @@ def run(args: argparse.Namespace) -> list[dict]:
     for case in CASES:
         cpu, wall, n, flush = best[case]
         rows.append(
-            {
-                "layout": "in one process",
-                "case": f"recording {case}" if case == "off" else case,
-                "sim_s": sim_s,
-                "wall_s": wall,
-                "cpu_s": cpu,
-                "cpu_us_per_step": cpu / n * 1e6,
-                "recording_us_per_step": (cpu - base_cpu) / n * 1e6,
-                "overhead_pct": 100.0 * (cpu / base_cpu - 1.0),
-                "wall_overhead_pct": 100.0 * (wall / base_wall - 1.0),
-                "max_chunk_close_ms": flush * 1e3,
-            }
+            _row(
+                "in one process",
+                case,
+                sim_s,
+                n,
+                wall,
+                cpu,
+                cpu - base_cpu,
+                base_wall,
+                base_cpu,
+                max_chunk_close_ms=flush * 1e3,
+            )
         )
     o_wall, o_parent, o_child, _ = orch["off"]
     for case in CASES:
         wall, parent, child, n = orch[case]
         rows.append(
-            {
-                "layout": "orchestrator process",
-                "case": f"recording {case}" if case == "off" else case,
-                "sim_s": sim_s,
-                "wall_s": wall,
-                "cpu_s": parent + child,
-                "cpu_us_per_step": (parent + child) / n * 1e6,
-                "recording_us_per_step": (parent - o_parent) / n * 1e6,
-                "overhead_pct": 100.0 * ((parent + child) / (o_parent + o_child) - 1.0),
-                "wall_overhead_pct": 100.0 * (wall / o_wall - 1.0),
-                "max_chunk_close_ms": math.nan,
-            }
+            _row(
+                "orchestrator process",
+                case,
+                sim_s,
+                n,
+                wall,
+                parent + child,
+                parent - o_parent,  # the recorder runs in the orchestrator only
+                o_wall,
+                o_parent + o_child,
+            )
         )
     return rows
+
+
+def _row(
+    layout: str,
+    case: str,
+    sim_s: float,
+    n: int,
+    wall: float,
+    cpu: float,
+    recording_cpu: float,
+    base_wall: float,
+    base_cpu: float,
+    *,
+    max_chunk_close_ms: float = math.nan,
+) -> dict:
+    """One result row: a case's costs, per step and over recording off (``base_*``)."""
+    return {
+        "layout": layout,
+        "case": f"recording {case}" if case == "off" else case,
+        "sim_s": sim_s,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "cpu_us_per_step": cpu / n * 1e6,
+        "recording_us_per_step": recording_cpu / n * 1e6,
+        "overhead_pct": 100.0 * (cpu / base_cpu - 1.0),
+        "wall_overhead_pct": 100.0 * (wall / base_wall - 1.0),
+        "max_chunk_close_ms": max_chunk_close_ms,
+    }

@@ -6,13 +6,45 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.errors import ConfigError
-from bench.simulate import RunResult
+
+if TYPE_CHECKING:
+    from bench.simulate import RunResult
 
 _RPM = 60.0 / (2.0 * math.pi)
+
+
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the headless Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Write ``fig`` to ``path`` (PNG, folders created) and close it; returns ``path``.
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be written.
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=90)
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot write figure: {err.strerror}") from err
+    finally:
+        pyplot().close(fig)
+    return path
 
 
 def plot_runs(results: Sequence[RunResult], path: Path, title: str = "") -> Path:
@@ -27,11 +59,7 @@ def plot_runs(results: Sequence[RunResult], path: Path, title: str = "") -> Path
     title : str
         Figure title.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     rows = len(results)
     fig, axes = plt.subplots(rows, 2, figsize=(12, 2.6 * rows + 0.6), squeeze=False, sharex=True)
     for (ax_w, ax_t), r in zip(axes, results, strict=True):
@@ -55,12 +83,4 @@ def plot_runs(results: Sequence[RunResult], path: Path, title: str = "") -> Path
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=90)
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot write figure: {err.strerror}") from err
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)

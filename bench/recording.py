@@ -580,9 +580,12 @@ class Recorder:
             self._writer.add_attachment(Path(path).name, media, data)
 
     # ------------------------------------------------------------------ clock
-    def _times(
+    def _stamp(
         self, sim_ns: int, recv_ns: int | None, sent_ns: int | None, sent_sim_ns: int | None
     ) -> tuple[int, int]:
+        # every signal method starts here: refuse a finished recording, then (log, publish)
+        if self._finished:
+            self._check()
         if self.realtime:
             log = (time.monotonic_ns() if recv_ns is None else recv_ns) - self.origin_ns
             pub = log if sent_ns is None else sent_ns - self.origin_ns
@@ -642,9 +645,7 @@ class Recorder:
             Signal values already decoded (``drivers.codec.DecodedFrame.values``), to save
             decoding twice; decoded here with cantools otherwise.
         """
-        if self._finished:
-            self._check()
-        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
+        log, pub = self._stamp(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._frames += 1
         self._queue(self._encode_frame, (msg, sim_ns, log, pub, decoded))
 
@@ -744,9 +745,7 @@ class Recorder:
         sent_sim_ns: int | None = None,
     ) -> None:
         """Plant truth of one control step (one message per step on ``/plant/truth``)."""
-        if self._finished:
-            self._check()
-        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
+        log, pub = self._stamp(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._steps += 1
         self._queue(self._encode_plant, (sim_ns, log, pub, truth))
 
@@ -775,9 +774,7 @@ class Recorder:
         the cells held by static friction.  Stored as float32.  The arrays are kept
         until encoded (a few dozen messages later): pass arrays nobody changes.
         """
-        if self._finished:
-            self._check()
-        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
+        log, pub = self._stamp(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._queue(self._encode_profile, (sim_ns, step, log, pub, x_m, omega_rad_s, tau_nm, stuck))
 
     def _encode_profile(
@@ -820,9 +817,7 @@ class Recorder:
         Names missing later are recorded as NaN; names that appear later go to the
         message's ``extra`` map.  ``values`` is read at once (a live mapping is fine).
         """
-        if self._finished:
-            self._check()
-        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
+        log, pub = self._stamp(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._queue(
             self._encode_internals,
             (sim_ns, step, compute_ns, log, pub, tuple(values), tuple(values.values())),
@@ -873,9 +868,7 @@ class Recorder:
         sent_sim_ns: int | None = None,
     ) -> None:
         """What the law got and answered at one step (one message per step, ``/controller/io``)."""
-        if self._finished:
-            self._check()
-        log, pub = self._times(sim_ns, recv_ns, sent_ns, sent_sim_ns)
+        log, pub = self._stamp(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._queue(self._encode_io, (sim_ns, log, pub, io))
 
     def _encode_io(self, sim_ns: int, log: int, pub: int, io: ControllerIO) -> None:
@@ -883,9 +876,7 @@ class Recorder:
 
     def bus_stats(self, sim_ns: int, stats: BusStats, *, recv_ns: int | None = None) -> None:
         """A bus statistics snapshot (``undecodable`` is the recorder's own count)."""
-        if self._finished:
-            self._check()
-        log, pub = self._times(sim_ns, recv_ns, None, None)
+        log, pub = self._stamp(sim_ns, recv_ns, None, None)
         self._queue(self._encode_bus, (sim_ns, log, pub, stats))
 
     def _encode_bus(self, sim_ns: int, log: int, pub: int, stats: BusStats) -> None:
@@ -906,9 +897,7 @@ class Recorder:
         recv_ns: int | None = None,
     ) -> None:
         """A discrete event on ``/events``: a frame fault, a state change, an error."""
-        if self._finished:
-            self._check()
-        log, _pub = self._times(sim_ns, recv_ns, None, None)
+        log, _pub = self._stamp(sim_ns, recv_ns, None, None)
         self._queue(self._encode_event, (sim_ns, log, level, source, kind, frame, text))
 
     def _encode_event(
@@ -1041,6 +1030,22 @@ class Recorder:
             self.close()
 
 
+def plant_truth(sample: Any) -> PlantTruth:
+    """The plant truth of one :class:`bench.simulate.StepSample` (its row of the run)."""
+    out = sample.output
+    return PlantTruth(
+        sample.step,
+        sample.t_s,
+        sample.omega_ref_rad_s,
+        out.omega_td_rad_s,
+        out.omega_dh_rad_s,
+        out.tau_td_nm,
+        sample.tau_motor_nm,
+        out.disturbance_nm,
+        out.stuck_fraction,
+    )
+
+
 def simulation_observer(recorder: Recorder, period_s: float, profile_hz: float = 10.0):
     """An observer for :func:`bench.simulate.simulate` that records every step.
 
@@ -1053,21 +1058,7 @@ def simulation_observer(recorder: Recorder, period_s: float, profile_hz: float =
     def observe(sample) -> None:
         k = sample.step
         sim_ns = k * period_ns
-        out = sample.output
-        recorder.plant(
-            sim_ns,
-            PlantTruth(
-                k,
-                sample.t_s,
-                sample.omega_ref_rad_s,
-                out.omega_td_rad_s,
-                out.omega_dh_rad_s,
-                out.tau_td_nm,
-                sample.tau_motor_nm,
-                out.disturbance_nm,
-                out.stuck_fraction,
-            ),
-        )
+        recorder.plant(sim_ns, plant_truth(sample))
         recorder.internals(sim_ns, k, sample.internals, sample.compute_ns)
         m = sample.measurement
         recorder.controller_io(

@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from bench.errors import ConfigError, LogFormatError
-from bench.logread import NS_PER_S, RunLog
+from bench.logread import NS_PER_S, RunLog, step_rows
+from bench.mcap_schema import CONTROLLER_IO_FIELDS
 from bench.recording import TOPICS
 
 #: Command transforms: what the recorded controller's side did to the law's output.
@@ -127,7 +128,7 @@ def dbc_names(log: RunLog) -> dict[int, str]:
     """Frame id → DBC name for this log's bench (from the DBC attached to the log)."""
     import cantools
 
-    data = next((d for n, d in log.attachments.items() if n.endswith(".dbc")), None)
+    data = _attached_dbc(log)
     if data is None:
         from drivers.codec import DBC_PATH
 
@@ -138,6 +139,11 @@ def dbc_names(log: RunLog) -> dict[int, str]:
     except Exception as err:  # cantools raises its own parse errors
         raise LogFormatError(f"{log.path}: the attached DBC does not parse: {err}") from err
     return {m.frame_id + log.node_offset: m.name for m in db.messages}
+
+
+def _attached_dbc(log: RunLog) -> bytes | None:
+    """The DBC the log carries (``None`` when it has none)."""
+    return next((d for n, d in log.attachments.items() if n.endswith(".dbc")), None)
 
 
 def recorded_frames(log: RunLog, only: Sequence[str] = ()) -> RecordedFrames:
@@ -366,17 +372,8 @@ def recorded_inputs(log: RunLog) -> ControllerInputs:
     if log.has(TOPICS["io"]):
         io = log.table(TOPICS["io"])
         i = _by_step(io["step"])
-        cols = {
-            k: io[k][i]
-            for k in (
-                "t_s",
-                "omega_td_rad_s",
-                "tau_td_nm",
-                "tau_motor_nm",
-                "omega_dh_rad_s",
-                "disturbance_nm",
-            )
-        }
+        # the measurement: every io field between step and the command (torque_nm)
+        cols = {k: io[k][i] for k in CONTROLLER_IO_FIELDS[1:-1]}
         return ControllerInputs(
             TOPICS["io"],
             io["step"][i],
@@ -524,7 +521,7 @@ def _command_transform(log: RunLog, kind: str) -> Callable[[float], float]:
         return lambda u: u
     from drivers.codec import Codec
 
-    data = next((d for n, d in log.attachments.items() if n.endswith(".dbc")), None)
+    data = _attached_dbc(log)
     with tempfile.TemporaryDirectory(prefix="drillbench-dbc-") as tmp:
         path = Path(tmp) / "log.dbc"
         if data is not None:
@@ -666,8 +663,7 @@ def _truth_from_plant(log: RunLog, steps: np.ndarray) -> tuple[np.ndarray, np.nd
             f"{log.path}: the law needs ω_DH and d, and the log has no {TOPICS['plant']}"
         )
     p = log.table(TOPICS["plant"])
-    index = {int(s): i for i, s in enumerate(p["step"])}
-    rows = np.array([index.get(int(s), -1) for s in steps])
+    rows = step_rows(p["step"], steps)
     w = np.where(rows >= 0, p["omega_dh_rad_s"][rows], np.nan)
     d = np.where(rows >= 0, p["disturbance_nm"][rows], np.nan)
     return w, d
@@ -679,8 +675,7 @@ def _internals_diff(
     if not log.has(TOPICS["internals"]) or not terms:
         return {}
     rec = log.table(TOPICS["internals"])
-    index = {int(s): i for i, s in enumerate(rec["step"])}
-    rows = np.array([index.get(int(s), -1) for s in steps])
+    rows = step_rows(rec["step"], steps)
     ok = rows >= 0
     out = {}
     for name in terms[0]:

@@ -56,6 +56,7 @@ import numpy as np
 
 from bench.errors import ConfigError, LogFormatError
 from bench.logread import MCAP_FILE, RunLog, open_log
+from bench.plots import plot_runs, pyplot, save_figure
 
 CAMPAIGN_SUMMARY = "summary.json"
 #: Verdicts of a case that met its criteria (an expected failure did not: for the
@@ -119,11 +120,11 @@ class ReportRun:
         return self.controller + (f" @ {', '.join(parts)}" if parts else "")
 
     def log(self) -> RunLog:
-        """The run's log, read in full (cached)."""
+        """The run's log (cached; a lazily opened one reads its messages on first use)."""
         if self.log_path is None:
             raise LogFormatError(f"{self.scenario}/{self.label}: no log for this case")
-        if self._log is None or not self._log._messages_read:
-            self._log = open_log(self.log_path)
+        if self._log is None:
+            self._log = open_log(self.log_path, lazy=True)
         return self._log
 
 
@@ -271,35 +272,12 @@ def _nominal(runs: Sequence[ReportRun]) -> list[ReportRun]:
     return list(best.values())
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: Path) -> Path:
-    plt = _pyplot()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=90)
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot write figure: {err.strerror}") from err
-    finally:
-        plt.close(fig)
-    return path
-
-
 def _slug(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in text)
 
 
 def speed_figures(runs: Sequence[ReportRun], out: Path) -> dict[str, Path]:
     """``speeds_<scenario>.png`` per scenario (Figures 6-8 style), from the nominal runs."""
-    from bench.plots import plot_runs
-
     figures = {}
     nominal = [r for r in _nominal(runs) if r.log_path is not None]
     for scenario in sorted({r.scenario for r in nominal}):
@@ -349,7 +327,7 @@ def _passes(r: ReportRun) -> bool:
 
 def radar_figure(runs: Sequence[ReportRun], out: Path) -> Path | None:
     """``radar.png``: the nominal run of each controller, one panel per scenario."""
-    plt = _pyplot()
+    plt = pyplot()
     nominal = _nominal(runs)
     tolerance = latency_tolerance(runs)
     scenarios = sorted({r.scenario for r in nominal})
@@ -391,7 +369,7 @@ def radar_figure(runs: Sequence[ReportRun], out: Path) -> Path | None:
         ax.set_title(f"{scenario} (centre is best)", fontsize=10, pad=18)
         ax.legend(fontsize=7, loc="upper right", bbox_to_anchor=(1.25, 1.12))
     fig.tight_layout()
-    return _save(fig, out / "radar.png")
+    return save_figure(fig, out / "radar.png")
 
 
 def _radar_scores(table: np.ndarray, lower_better: Sequence[bool]) -> np.ndarray:
@@ -471,7 +449,7 @@ def heatmap_figures(
     runs: Sequence[ReportRun], out: Path, specs: Sequence[HeatmapSpec] = (HeatmapSpec(),)
 ) -> dict[tuple[str, HeatmapSpec], Path]:
     """One PNG per scenario and spec whose runs vary both ``x`` and ``y``."""
-    plt = _pyplot()
+    plt = pyplot()
     figures = {}
     for spec in specs:
         for scenario in sorted({r.scenario for r in runs}):
@@ -554,7 +532,7 @@ def _heatmap(
     if image is not None:
         fig.colorbar(image, ax=list(axes[0]), label=spec.metric, shrink=0.9)
     fig.suptitle(f"{scenario}: {spec.metric} over {spec.x} × {spec.y} (✗ failed)")
-    return _save(fig, out / spec.file_name(scenario))
+    return save_figure(fig, out / spec.file_name(scenario))
 
 
 # =========================================================================== the page

@@ -34,7 +34,7 @@ import time
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pyarrow as pa
@@ -174,8 +174,70 @@ def _col(name: str, fields: Sequence[str]) -> int:
     return 1 + list(fields).index(name)  # row[0] is sim_time_ns
 
 
-_P = PLANT_FIELDS
-_B = [name for name, _ in BUS_STATS_FIELDS]
+#: entity, series names, /plant/truth fields, scale: how the plant's truth is streamed
+PLANT_SERIES = (
+    (
+        "speeds",
+        ("reference", "top drive", "downhole"),
+        ("omega_ref_rad_s", "omega_td_rad_s", "omega_dh_rad_s"),
+        _RPM,
+    ),
+    (
+        "torques",
+        ("motor", "pipe (top)", "disturbance"),
+        ("tau_motor_nm", "tau_td_nm", "disturbance_nm"),
+        1e-3,
+    ),
+    ("stuck", ("stuck cells",), ("stuck_fraction",), 100.0),
+)
+#: the same for /bus/stats
+BUS_SERIES = (
+    ("bus/rate", ("frames/s",), ("frames_per_s",), 1.0),
+    (
+        "bus/faults",
+        ("plant", "controller", "undecodable"),
+        ("faults_plant", "faults_controller", "undecodable"),
+        1.0,
+    ),
+    (
+        "bus/link",
+        ("dropped", "overruns", "watchdog trips"),
+        ("dropped", "overruns", "watchdog_trips"),
+        1.0,
+    ),
+)
+
+
+def _series_table(series: Sequence[tuple], fields: Sequence[str]) -> _Table:
+    """A :class:`_Table` whose rows are a record's scalars ``(sim_time_ns, *fields)``."""
+    return _Table(
+        [
+            (entity, names, [_col(f, fields) for f in used], scale)
+            for entity, names, used, scale in series
+        ]
+    )
+
+
+def profile_axis(rr: Any, x_m: np.ndarray) -> list:
+    """The profile bar charts' static batches: abscissa (measured depth, m) and widths."""
+    x = np.asarray(x_m, dtype=np.float64)
+    widths = np.gradient(x) if len(x) > 1 else np.ones(1)
+    bar = rr.BarChart
+    # BarChart.from_fields() without values raises in rerun 0.41: log the batches
+    return [
+        _tensor_rows(x[None, :]).described(bar.descriptor_abscissa()),
+        rr.components.LengthBatch(widths.astype(np.float32)).described(bar.descriptor_widths()),
+    ]
+
+
+def time_indexes(rr: Any, sim_ns: Sequence[float], wall_ns: Sequence[float] | None) -> list:
+    """``send_columns`` indexes: the ``sim_time`` timeline, and ``wall_time`` when given."""
+    out = [rr.TimeColumn("sim_time", duration=np.asarray(sim_ns, np.int64).astype("m8[ns]"))]
+    if wall_ns is not None:
+        out.append(
+            rr.TimeColumn("wall_time", duration=np.asarray(wall_ns, np.int64).astype("m8[ns]"))
+        )
+    return out
 
 
 class RerunSink:
@@ -241,41 +303,8 @@ class RerunSink:
             url = f"rerun+http://{_LOOPBACK}:{grpc_port}/proxy"
             self.rec.connect_grpc(url, default_blueprint=blueprint)
         self.rec.send_recording_name(recording_name)
-        p, b = _P, _B
-        self._plant = _Table(
-            [
-                (
-                    "speeds",
-                    ("reference", "top drive", "downhole"),
-                    [_col(n, p) for n in ("omega_ref_rad_s", "omega_td_rad_s", "omega_dh_rad_s")],
-                    _RPM,
-                ),
-                (
-                    "torques",
-                    ("motor", "pipe (top)", "disturbance"),
-                    [_col(n, p) for n in ("tau_motor_nm", "tau_td_nm", "disturbance_nm")],
-                    1e-3,
-                ),
-                ("stuck", ("stuck cells",), [_col("stuck_fraction", p)], 100.0),
-            ]
-        )
-        self._bus = _Table(
-            [
-                ("bus/rate", ("frames/s",), [_col("frames_per_s", b)], 1.0),
-                (
-                    "bus/faults",
-                    ("plant", "controller", "undecodable"),
-                    [_col(n, b) for n in ("faults_plant", "faults_controller", "undecodable")],
-                    1.0,
-                ),
-                (
-                    "bus/link",
-                    ("dropped", "overruns", "watchdog trips"),
-                    [_col(n, b) for n in ("dropped", "overruns", "watchdog_trips")],
-                    1.0,
-                ),
-            ]
-        )
+        self._plant = _series_table(PLANT_SERIES, PLANT_FIELDS)
+        self._bus = _series_table(BUS_SERIES, [name for name, _ in BUS_STATS_FIELDS])
         self._internals = _Table([])
         self._internal_names: tuple[str, ...] = ()
         self._profile_sim: list[int] = []
@@ -351,15 +380,7 @@ class RerunSink:
         if self._profile_x is None or len(x_m) != len(self._profile_x):
             self._send_profiles()
             self._profile_x = np.asarray(x_m, dtype=np.float64).copy()
-            widths = np.gradient(self._profile_x) if len(x_m) > 1 else np.ones(1)
-            bar = self._rr.BarChart
-            # BarChart.from_fields() without values raises in rerun 0.41: log the batches
-            static = [
-                _tensor_rows(self._profile_x[None, :]).described(bar.descriptor_abscissa()),
-                self._rr.components.LengthBatch(widths.astype(np.float32)).described(
-                    bar.descriptor_widths()
-                ),
-            ]
+            static = profile_axis(self._rr, self._profile_x)
             for entity in ("profile/omega", "profile/tau"):
                 self.rec.log(entity, static, static=True)
         self._profile_sim.append(sim_ns)
@@ -431,13 +452,7 @@ class RerunSink:
         self._profile_omega, self._profile_tau = [], []
 
     def _indexes(self, sim: Sequence[float], wall: Sequence[float]) -> list:
-        rr = self._rr
-        out = [rr.TimeColumn("sim_time", duration=np.asarray(sim, np.int64).astype("m8[ns]"))]
-        if self.realtime:
-            out.append(
-                rr.TimeColumn("wall_time", duration=np.asarray(wall, np.int64).astype("m8[ns]"))
-            )
-        return out
+        return time_indexes(self._rr, sim, wall if self.realtime else None)
 
     def _set_time(self, sim_ns: int, wall_ns: int) -> None:
         self.rec.set_time("sim_time", duration=np.timedelta64(sim_ns, "ns"))

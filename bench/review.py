@@ -37,42 +37,11 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.logread import RunLog, open_log
 from bench.recording import TOPICS
+from bench.rerun_sink import BUS_SERIES, PLANT_SERIES, _tensor_rows, profile_axis, time_indexes
 
 METHODS = ("columns", "mcap")
 _RPM = 60.0 / (2.0 * math.pi)
 
-#: entity, series names, /plant/truth fields, scale (as bench.rerun_sink streams them)
-PLANT_SERIES = (
-    (
-        "speeds",
-        ("reference", "top drive", "downhole"),
-        ("omega_ref_rad_s", "omega_td_rad_s", "omega_dh_rad_s"),
-        _RPM,
-    ),
-    (
-        "torques",
-        ("motor", "pipe (top)", "disturbance"),
-        ("tau_motor_nm", "tau_td_nm", "disturbance_nm"),
-        1e-3,
-    ),
-    ("stuck", ("stuck cells",), ("stuck_fraction",), 100.0),
-)
-#: the same for /bus/stats
-BUS_SERIES = (
-    ("bus/rate", ("frames/s",), ("frames_per_s",), 1.0),
-    (
-        "bus/faults",
-        ("plant", "controller", "undecodable"),
-        ("faults_plant", "faults_controller", "undecodable"),
-        1.0,
-    ),
-    (
-        "bus/link",
-        ("dropped", "overruns", "watchdog trips"),
-        ("dropped", "overruns", "watchdog_trips"),
-        1.0,
-    ),
-)
 _INTERNAL_FIXED = ("sim_time_ns", "step", "compute_ns", "extra")
 
 
@@ -164,15 +133,6 @@ def run_refs(logs: Sequence[RunLog]) -> list[RunRef]:
 
 
 # =========================================================================== columns
-def _indexes(rr: Any, sim_ns: np.ndarray, wall_ns: np.ndarray | None) -> list:
-    out = [rr.TimeColumn("sim_time", duration=np.asarray(sim_ns, np.int64).astype("m8[ns]"))]
-    if wall_ns is not None:
-        out.append(
-            rr.TimeColumn("wall_time", duration=np.asarray(wall_ns, np.int64).astype("m8[ns]"))
-        )
-    return out
-
-
 def _style(rec: Any, ref: RunRef, entity: str, names: Sequence[str]) -> None:
     import rerun as rr
 
@@ -183,16 +143,7 @@ def _profile_static(rec: Any, ref: RunRef, x_m: np.ndarray) -> None:
     """The bar charts' abscissa (depth, m) and widths, as the live sink logs them."""
     import rerun as rr
 
-    from bench.rerun_sink import _tensor_rows
-
-    x = np.asarray(x_m, dtype=np.float64)
-    widths = np.gradient(x) if len(x) > 1 else np.ones(1)
-    static = [
-        _tensor_rows(x[None, :]).described(rr.BarChart.descriptor_abscissa()),
-        rr.components.LengthBatch(widths.astype(np.float32)).described(
-            rr.BarChart.descriptor_widths()
-        ),
-    ]
+    static = profile_axis(rr, x_m)
     for entity in ("profile/omega", "profile/tau"):
         rec.log(ref.entity(entity), static, static=True)
 
@@ -201,14 +152,12 @@ def send_log_columns(rec: Any, log: RunLog, ref: RunRef) -> None:
     """Send one log's signals to ``rec`` as batched columns (method ``columns``)."""
     import rerun as rr
 
-    from bench.rerun_sink import _tensor_rows
-
     def wall(table: Any) -> np.ndarray | None:
         return table.log_time_ns if ref.realtime else None
 
     if log.has(TOPICS["plant"]):
         p = log.table(TOPICS["plant"])
-        idx = _indexes(rr, p["sim_time_ns"], wall(p))
+        idx = time_indexes(rr, p["sim_time_ns"], wall(p))
         for entity, names, fields, scale in PLANT_SERIES:
             _style(rec, ref, entity, names)
             values = np.column_stack([p[f] for f in fields]) * scale
@@ -223,7 +172,7 @@ def send_log_columns(rec: Any, log: RunLog, ref: RunRef) -> None:
             values = np.column_stack([c[n].astype(np.float64) for n in names])
             rec.send_columns(
                 ref.entity("controller"),
-                indexes=_indexes(rr, c["sim_time_ns"], wall(c)),
+                indexes=time_indexes(rr, c["sim_time_ns"], wall(c)),
                 columns=rr.Scalars.columns(scalars=values),
             )
     if log.has(TOPICS["profile"]):
@@ -231,7 +180,7 @@ def send_log_columns(rec: Any, log: RunLog, ref: RunRef) -> None:
         omega, tau = prof["omega_rad_s"], prof["tau_nm"]
         if omega.dtype != object and len(prof):  # one grid for the whole run
             _profile_static(rec, ref, prof["x_m"][0])
-            idx = _indexes(rr, prof["sim_time_ns"], wall(prof))
+            idx = time_indexes(rr, prof["sim_time_ns"], wall(prof))
             descriptor = rr.BarChart.descriptor_values()
             for entity, values in (
                 ("profile/omega", omega * np.float32(_RPM)),
@@ -241,7 +190,7 @@ def send_log_columns(rec: Any, log: RunLog, ref: RunRef) -> None:
                 rec.send_columns(ref.entity(entity), indexes=idx, columns=[column])
     if log.has(TOPICS["bus"]):
         b = log.table(TOPICS["bus"])
-        idx = _indexes(rr, b["sim_time_ns"], wall(b))
+        idx = time_indexes(rr, b["sim_time_ns"], wall(b))
         for entity, names, fields, scale in BUS_SERIES:
             _style(rec, ref, entity, names)
             values = np.column_stack([b[f].astype(np.float64) for f in fields]) * scale
@@ -253,7 +202,7 @@ def send_log_columns(rec: Any, log: RunLog, ref: RunRef) -> None:
         text = [f"[{s}] {t}" for s, t in zip(e["source"], e["text"], strict=True)]
         rec.send_columns(
             ref.entity("events"),
-            indexes=_indexes(rr, e["sim_time_ns"], wall(e)),
+            indexes=time_indexes(rr, e["sim_time_ns"], wall(e)),
             columns=rr.TextLog.columns(text=text, level=[str(v).upper() for v in e["level"]]),
         )
 
@@ -274,8 +223,6 @@ def _tensor_selector(field_name: str, scale: float) -> Any:
     """A selector that turns a packed float array per message into BarChart tensors."""
     import pyarrow as pa
     from rerun.chunk import Selector
-
-    from bench.rerun_sink import _tensor_rows
 
     def apply(arr: pa.Array) -> pa.Array:
         n = len(arr)
@@ -419,7 +366,8 @@ def convert(paths: Sequence[str | Path], rec: Any, *, method: str = "columns") -
     if not paths:
         raise ConfigError("review: no log given")
     t0 = time.perf_counter()
-    logs = [open_log(p) for p in paths]
+    # Rerun's loader reads the messages itself: the mcap method needs only the summary
+    logs = [open_log(p, lazy=method == "mcap") for p in paths]
     refs = run_refs(logs)
     out = Conversion(refs, method, warnings=[w for log in logs for w in log.warnings])
     for log, ref in zip(logs, refs, strict=True):
