@@ -3,12 +3,14 @@ Rerun's loader in recovery mode) read up to at most about a second before the ki
 
 from __future__ import annotations
 
+import contextlib
 import os
 import selectors
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,6 +21,24 @@ from tests.recording.helpers import read_truncated
 ROOT = Path(__file__).resolve().parents[2]
 RUN_S = 2.5  # long enough for two flushes before the kill
 LOSS_BOUND_S = 1.25  # the 1 s flush interval, plus the 64-message check granularity
+
+
+@contextlib.contextmanager
+def _writer_child(out: Path) -> Iterator[subprocess.Popen]:
+    """The writer child recording into ``out``, killed (if still running) and reaped after."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.recording.writer_child", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=30)
+        proc.stdout.close()
 
 
 def _lines_until(proc: subprocess.Popen, done, timeout_s: float) -> list[str]:
@@ -46,13 +66,7 @@ def _lines_until(proc: subprocess.Popen, done, timeout_s: float) -> list[str]:
 @pytest.mark.slow
 def test_sigkilled_writer_leaves_a_readable_log(tmp_path):
     out = tmp_path / "killed"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.recording.writer_child", str(out)],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
+    with _writer_child(out) as proc:
         lines = _lines_until(proc, lambda ls: bool(ls) and ls[0].startswith("origin"), 60)
         origin = int(lines[0].split()[1])
 
@@ -63,11 +77,6 @@ def test_sigkilled_writer_leaves_a_readable_log(tmp_path):
         lines = _lines_until(proc, ran_long_enough, 60)
         killed_at = time.monotonic_ns()
         proc.send_signal(signal.SIGKILL)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=30)
-        proc.stdout.close()
     assert proc.returncode == -signal.SIGKILL
     last_step_reported = int([line for line in lines if line.startswith("at ")][-1].split()[1])
 
@@ -93,25 +102,14 @@ def test_rerun_recovers_the_killed_log_too(tmp_path):
     from rerun.chunk import McapReader
 
     out = tmp_path / "killed"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.recording.writer_child", str(out)],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
 
-        def flushed_once(ls):
-            progress = [line for line in ls if line.startswith("at ")]
-            return len(progress) >= 2 and int(progress[-1].split()[1]) >= 1500
+    def flushed_once(ls):
+        progress = [line for line in ls if line.startswith("at ")]
+        return len(progress) >= 2 and int(progress[-1].split()[1]) >= 1500
 
+    with _writer_child(out) as proc:
         _lines_until(proc, flushed_once, 60)
         proc.send_signal(signal.SIGKILL)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=30)
-        proc.stdout.close()
     reader = McapReader(out / "run.mcap", timeline_type="duration_ns", recover=True)
     rows = sum(
         chunk.num_rows

@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 import os
 import socket
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,21 +15,9 @@ from bench.errors import ConfigError
 from bench.recording import Recorder, RunInfo, simulation_observer
 from bench.rerun_sink import RerunError, RerunSink
 from bench.simulate import simulate
+from tests.recording.helpers import listening_sockets, rerun_rows
 
 RPM = 60 / (2 * math.pi)
-
-
-def _rows(store, entity: str, component: str) -> tuple[np.ndarray, list]:
-    """(sim_time ns, values) of an entity's temporal rows, in time order."""
-    times, values = [], []
-    for chunk in store.stream():
-        if chunk.entity_path != entity or chunk.is_static:
-            continue
-        batch = chunk.to_record_batch()
-        times += batch.column("sim_time").cast("int64").to_pylist()
-        values += batch.column(component).to_pylist()
-    order = np.argsort(times, kind="stable")
-    return np.asarray(times)[order], [values[i] for i in order]
 
 
 def test_rrd_opens_with_rerun_and_holds_the_speed_series(tmp_path):
@@ -43,7 +30,7 @@ def test_rrd_opens_with_rerun_and_holds_the_speed_series(tmp_path):
     reader = RrdReader(tmp_path / "run" / "run.rrd")
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     store = reader.store()
-    times, speeds = _rows(store, "/speeds", "Scalars:scalars")
+    times, speeds = rerun_rows(store, "/speeds", "Scalars:scalars")
     assert times.tolist() == [k * 10_000_000 for k in range(len(result))]
     got = np.array(speeds)  # one row per step: [ref, TD, DH] rpm
     expect = (
@@ -51,43 +38,14 @@ def test_rrd_opens_with_rerun_and_holds_the_speed_series(tmp_path):
         * RPM
     )
     np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-12)
-    _, torques = _rows(store, "/torques", "Scalars:scalars")
+    _, torques = rerun_rows(store, "/torques", "Scalars:scalars")
     np.testing.assert_allclose([row[0] for row in torques], result.tau_motor_nm * 1e-3, rtol=1e-12)
-    times, profile = _rows(store, "/profile/omega", "BarChart:values")
+    times, profile = rerun_rows(store, "/profile/omega", "BarChart:values")
     assert len(times) == len(result) // 10  # 10 Hz
     tensor = profile[0][0]
     assert tensor["shape"] == [len(tensor["buffer"])] and tensor["shape"][0] > 100
-    _, internals = _rows(store, "/controller", "Scalars:scalars")
+    _, internals = rerun_rows(store, "/controller", "Scalars:scalars")
     assert len(internals) == len(result) and len(internals[0]) == len(result.internals)
-
-
-def _listening_sockets(pid: int) -> list[tuple[str, int]]:
-    """(address, port) of every TCP socket in LISTEN state that process ``pid`` holds."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    out = []
-    for table, family in (("/proc/net/tcp", socket.AF_INET), ("/proc/net/tcp6", socket.AF_INET6)):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            fields = line.split()
-            local, state, inode = fields[1], fields[3], fields[9]
-            if state != "0A" or inode not in inodes:  # 0A: TCP_LISTEN
-                continue
-            addr_hex, port_hex = local.split(":")
-            raw = bytes.fromhex(addr_hex)
-            # /proc prints the address as host-order 32-bit words
-            words = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))
-            out.append((socket.inet_ntop(family, words), int(port_hex, 16)))
-    return out
 
 
 @pytest.mark.slow
@@ -95,7 +53,7 @@ def test_serve_listens_on_loopback_only(tmp_path):
     sink = RerunSink("serve", recording_name="loopback-test", log_dir=tmp_path)
     try:
         assert sink.server is not None and sink.server.poll() is None
-        listening = _listening_sockets(sink.server.pid)
+        listening = listening_sockets(sink.server.pid)
         assert len(listening) >= 2, listening  # the gRPC proxy and the web viewer
         assert {addr for addr, _ in listening} <= {"127.0.0.1", "::1"}, listening
         assert sink.viewer_url.startswith("http://127.0.0.1:")
@@ -112,7 +70,7 @@ def test_listening_socket_parser_sees_a_wildcard_bind():
         s.bind(("0.0.0.0", 0))
         s.listen()
         port = s.getsockname()[1]
-        assert ("0.0.0.0", port) in _listening_sockets(os.getpid())
+        assert ("0.0.0.0", port) in listening_sockets(os.getpid())
 
 
 def test_spawn_without_a_display_is_a_clear_error(tmp_path, monkeypatch):

@@ -12,21 +12,9 @@ import pytest
 from bench.cli import main
 from bench.logread import open_log
 from bench.recording import TOPICS
+from tests.recording.helpers import listening_sockets, rerun_rows
 
 RPM = 60 / (2 * math.pi)
-
-
-def _rows(store, entity: str, component: str = "Scalars:scalars"):
-    """(sim_time ns, values) of an entity's temporal rows, in time order."""
-    times, values = [], []
-    for chunk in store.stream():
-        if chunk.entity_path != entity or chunk.is_static:
-            continue
-        batch = chunk.to_record_batch()
-        times += batch.column("sim_time").cast("int64").to_pylist()
-        values += batch.column(component).to_pylist()
-    order = np.argsort(times, kind="stable")
-    return np.asarray(times)[order], [values[i] for i in order]
 
 
 def _static(store, entity: str, component: str):
@@ -48,20 +36,20 @@ def test_a_saved_review_reads_back_with_rerun_and_holds_the_speeds(logs, tmp_pat
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     store = reader.store()
     truth = open_log(logs["bus"]).table(TOPICS["plant"])
-    times, speeds = _rows(store, "/speeds")
+    times, speeds = rerun_rows(store, "/speeds")
     np.testing.assert_array_equal(times, truth["sim_time_ns"])
     expect = np.column_stack(
         [truth["omega_ref_rad_s"], truth["omega_td_rad_s"], truth["omega_dh_rad_s"]]
     )
     np.testing.assert_allclose(np.array(speeds), expect * RPM, rtol=1e-12)
     assert _static(store, "/speeds", "SeriesLines:names") == ["reference", "top drive", "downhole"]
-    _, torques = _rows(store, "/torques")
+    _, torques = rerun_rows(store, "/torques")
     np.testing.assert_allclose([r[0] for r in torques], truth["tau_motor_nm"] * 1e-3, rtol=1e-12)
-    _, internals = _rows(store, "/controller")
+    _, internals = rerun_rows(store, "/controller")
     assert len(internals) == 800
-    times, bars = _rows(store, "/profile/omega", "BarChart:values")
+    times, bars = rerun_rows(store, "/profile/omega", "BarChart:values")
     assert len(times) == 80 and bars[0][0]["shape"][0] > 100
-    _, events = _rows(store, "/events", "TextLog:text")
+    _, events = rerun_rows(store, "/events", "TextLog:text")
     assert any("RUNNING" in e[0] for e in events)
 
 
@@ -73,12 +61,12 @@ def test_several_runs_share_the_plots(logs, tmp_path):
     store = RrdReader(rrd).store()
     for name in ("mid", "ztorque"):
         truth = open_log(logs[f"sim_{name}"]).table(TOPICS["plant"])
-        _, speeds = _rows(store, f"/speeds/{name}")
+        _, speeds = rerun_rows(store, f"/speeds/{name}")
         np.testing.assert_allclose([r[2] for r in speeds], truth["omega_dh_rad_s"] * RPM)
         names = _static(store, f"/speeds/{name}", "SeriesLines:names")
         assert names == [f"{name}: reference", f"{name}: top drive", f"{name}: downhole"]
-        assert _rows(store, f"/profile/tau/{name}", "BarChart:values")[0].size == 80
-    assert _rows(store, "/speeds")[0].size == 0  # under the view's origin, not on it
+        assert rerun_rows(store, f"/profile/tau/{name}", "BarChart:values")[0].size == 80
+    assert rerun_rows(store, "/speeds")[0].size == 0  # under the view's origin, not on it
 
 
 @pytest.mark.parametrize("entity", ["/speeds", "/torques", "/stuck", "/controller", "/bus/faults"])
@@ -92,8 +80,8 @@ def test_both_conversions_give_the_same_series(logs, tmp_path, entity):
         rrd = tmp_path / f"{method}.rrd"
         review([logs["bus"] / "run.mcap"], "save", rrd_path=rrd, method=method)
         stores[method] = RrdReader(rrd).store()
-    ta, a = _rows(stores["columns"], entity)
-    tb, b = _rows(stores["mcap"], entity)
+    ta, a = rerun_rows(stores["columns"], entity)
+    tb, b = rerun_rows(stores["mcap"], entity)
     assert len(ta) > 0
     np.testing.assert_array_equal(ta, tb)
     np.testing.assert_allclose(np.array(a, float), np.array(b, float), rtol=1e-12, equal_nan=True)
@@ -101,12 +89,11 @@ def test_both_conversions_give_the_same_series(logs, tmp_path, entity):
 
 def test_serve_listens_on_loopback_only_and_stops(logs):
     from bench.review import review
-    from tests.recording.test_rerun import _listening_sockets
 
     sink, conversion = review([logs["sim_mid"] / "run.mcap"], "serve")
     try:
         assert sink.viewer_url.startswith("http://127.0.0.1:")
-        sockets = _listening_sockets(sink.server.pid)
+        sockets = listening_sockets(sink.server.pid)
         assert sockets and all(addr == "127.0.0.1" for addr, _port in sockets), sockets
         assert conversion.runs[0].label == "mid"
     finally:
