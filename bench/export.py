@@ -13,7 +13,6 @@ Signals are named ``FRAME.signal`` (a DBC frame's decoded channel, e.g.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -22,8 +21,6 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.logread import NS_PER_S, RunLog
 from bench.recording import TOPICS
-
-_RPM = 60.0 / (2.0 * math.pi)
 
 
 def signal_topic(log: RunLog, spec: str) -> tuple[str, str]:
