@@ -1,7 +1,7 @@
 """Where a state-feedback law gets the downhole speed: the truth frame, or an observer.
 
 The hook between the laws that feed back ω_DH (``mid``, ``recursive``) and the
-boundary-state observer of paper §VII (``controllers/observer.py``, written separately).
+boundary-state observer of paper §VII (``controllers/observer.py``).
 A source is updated once per control step with that step's measurements and returns
 the downhole speed it knows, together with how old that value is: the truth frame is
 current (``delay_s = 0``), the recursive observer's estimate is naturally a transport
@@ -10,10 +10,10 @@ time late, which suits MID (its law needs ω_DH one transport time back anyway).
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
-from bench.errors import ConfigError
 from controllers.base import ControlContext, Measurement
+from controllers.observer import DownholeObserver
 
 
 @runtime_checkable
@@ -47,22 +47,22 @@ class TruthDownholeSpeed:
         return meas.omega_dh_rad_s
 
 
-def downhole_source(output_feedback: bool, context: ControlContext) -> DownholeSpeedSource:
+def downhole_source(
+    output_feedback: bool, context: ControlContext, **observer_options: Any
+) -> DownholeSpeedSource:
     """The truth frame, or (output feedback) the observer of ``controllers/observer.py``.
 
-    The observer module is expected to offer ``DownholeObserver(context)`` implementing
-    :class:`DownholeSpeedSource` from surface measurements only.
+    Parameters
+    ----------
+    output_feedback : bool
+        Estimate ω_DH from the surface measurements instead of reading the truth frame.
+    context : ControlContext
+        The string, the period and the seed.
+    **observer_options
+        Keyword arguments of :class:`~controllers.observer.DownholeObserver`
+        (``cutoff_hz`` in Hz, ``noise_rad_s`` in rad/s, ``delay_s`` in s); output
+        feedback only.
     """
     if not output_feedback:
         return TruthDownholeSpeed()
-    try:
-        from controllers.observer import DownholeObserver  # type: ignore[attr-defined]
-    except ImportError as err:
-        raise ConfigError(
-            "output_feedback needs controllers.observer.DownholeObserver, "
-            f"which is not available ({err})"
-        ) from err
-    source = DownholeObserver(context)
-    if not isinstance(source, DownholeSpeedSource):
-        raise ConfigError("controllers.observer.DownholeObserver is not a DownholeSpeedSource")
-    return source
+    return DownholeObserver(context, **observer_options)

@@ -119,16 +119,12 @@ class MID(Controller):
             designed.s0_per_s,
             designed.delay_s,
         )
-        if params.output_feedback:
-            # the observer with this law's filter and noise settings (same source as
-            # downhole_source(True, context), which uses the observer's defaults)
-            from controllers.observer import DownholeObserver
-
-            self._source = DownholeObserver(
-                context, cutoff_hz=params.observer_cutoff_hz, noise_rad_s=params.noise_rad_s
-            )
-        else:
-            self._source = downhole_source(False, context)
+        self._source = downhole_source(
+            params.output_feedback,
+            context,
+            cutoff_hz=params.observer_cutoff_hz,
+            noise_rad_s=params.noise_rad_s,
+        )
         period = context.period_s
         # look-back from the newest sample to the instant the law evaluates
         lookback = self.gains.delay_s - 0.5 * period - self._source.delay_s

@@ -232,10 +232,10 @@ class Recursive(Controller):
             # the observer's histories lag the truth by its filter's delay, d_f steps:
             # model step = history step − d_f; the last d_f + 1 top inputs come from the
             # measured ω_TD and the model's β¹(0) (LinearPredictor's speed block)
-            self._delay_steps = round(self.observer.filter_delay_s / h)
-            ahead = self.observer.state_lag_steps + self._delay_steps  # k − e (model)
+            d_f = round(self.observer.filter_delay_s / h)
+            ahead = self.observer.state_lag_steps + d_f  # k − e (model)
             lead = self.observer.state_lag_steps - 1  # filtered top inputs after e
-            speed_steps = self._delay_steps + 1
+            speed_steps = d_f + 1
             self._speeds = History(capacity)
         else:
             self.observer = None
@@ -243,7 +243,6 @@ class Recursive(Controller):
             ahead = 0
             lead = 0
             speed_steps = 0
-        self._ahead = ahead
         # predictor outputs, each at t_k and t_{k+1} (the target's motion gives ω̇*):
         # ω_DH at t + t_tot; β^{i+1} at the junction i→i+1 at t + T_i (up[i+1] read
         # t_{i+1} earlier) and β¹(·, 0) = up[0](· − t_1), each at M samples either side
