@@ -57,7 +57,8 @@ import numpy as np
 
 from bench.errors import ConfigError
 from controllers.base import ControlContext, Measurement
-from plant_emulator.params import StringParams
+from controllers.transfer import string_inertia_kgm2
+from plant_emulator.params import StringParams, junction_coefficients
 
 
 @dataclass(frozen=True)
@@ -104,19 +105,17 @@ class CharacteristicModel:
                     f"control period {period_s:.4g} s: the boundary-state model needs each "
                     f"section to hold at least one period of travel"
                 )
-        junctions = []
-        for z_top, z_bottom in itertools.pairwise(zeta):
-            z = z_bottom / z_top
-            junctions.append((2 / (1 + z), (z - 1) / (1 + z), (1 - z) / (1 + z), 2 * z / (1 + z)))
-        inertia = sum(s.inertia_per_length_kgm * s.length_m for s in string.sections)
+        junctions = tuple(
+            junction_coefficients(z_bottom / z_top) for z_top, z_bottom in itertools.pairwise(zeta)
+        )
         return cls(
             period_s=period_s,
             zeta_nms=zeta,
             delay_steps=delays,
-            junctions=tuple(junctions),
+            junctions=junctions,
             top_drive_inertia_kgm2=string.top_drive_inertia_kgm2,
             bha_inertia_kgm2=string.bha_inertia_kgm2,
-            viscous_nms=string.damping_per_s * inertia,
+            viscous_nms=string.damping_per_s * string_inertia_kgm2(string),
             section_lengths_m=tuple(sec.length_m for sec in string.sections),
         )
 

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.errors import ConfigError, InputError, SimulationError
-from plant_emulator.params import StringParams
+from plant_emulator.params import StringParams, junction_coefficients
 
 _NS_PER_S = 1_000_000_000
 
@@ -91,15 +91,6 @@ def make_grid(string: StringParams, period_s: float, cells: int = 500) -> Grid:
     n = counts(m)
     lengths = tuple(k * s.wave_speed_m_s * dt for k, s in zip(n, string.sections, strict=True))
     return Grid(dt_s=dt, substeps_per_period=m, cells=n, effective_lengths_m=lengths)
-
-
-def junction_coefficients(z: float) -> tuple[float, float, float, float]:
-    """Transmission/reflection at a junction with impedance ratio ``z = zeta_below/zeta_above``.
-
-    Returns ``(a1, a2, a3, a4)`` with ``alpha_below = a1·alpha_above + a2·beta_below`` and
-    ``beta_above = a3·alpha_above + a4·beta_below`` (speed and torque continuous).
-    """
-    return 2 / (1 + z), (z - 1) / (1 + z), (1 - z) / (1 + z), 2 * z / (1 + z)
 
 
 def friction_projection(
@@ -231,41 +222,36 @@ class DrillStringPlant:
         self.dx_cells = np.array([s.wave_speed_m_s * self.dt_s for s in sec])[idx]
         edges = np.concatenate([[0.0], np.cumsum(self.dx_cells)])
         self.x_cells = 0.5 * (edges[:-1] + edges[1:])
+        inertia_per_length = np.array([s.inertia_per_length_kgm for s in sec])[idx]  # J·rho
         # rotational inertia of each cell, kg·m²: J·rho·dx = zeta·dt
-        self._cell_inertia = np.array([s.inertia_per_length_kgm for s in sec])[idx] * self.dx_cells
+        self._cell_inertia = inertia_per_length * self.dx_cells
         self._zeta_top = sec[0].impedance_nms
         self._zeta_bottom = sec[-1].impedance_nms
+        # trapezoidal coupling of the top drive and the BHA to the string, per half step
+        self._h_top = 0.5 * self.dt_s * self._zeta_top / string.top_drive_inertia_kgm2
+        self._h_bha = 0.5 * self.dt_s * self._zeta_bottom / string.bha_inertia_kgm2
         self._junctions = []
         for i in range(len(sec) - 1):
             z = sec[i + 1].impedance_nms / sec[i].impedance_nms
             self._junctions.append(
-                (
-                    int(self._ends[i]),
-                    int(self._starts[i + 1]),
-                    2 / (1 + z),
-                    (z - 1) / (1 + z),
-                    (1 - z) / (1 + z),
-                    2 * z / (1 + z),
-                )
+                (int(self._ends[i]), int(self._starts[i + 1]), *junction_coefficients(z))
             )
         self._implicit_damping = 1.0 / (1.0 + 0.5 * string.damping_per_s * self.dt_s)
         f = string.friction
         if f is not None:
             radius = np.array([s.outer_radius_m for s in sec])[idx]
             fn = f.normal_force.at(self.x_cells)
-            per_cell = (
-                self.dt_s * radius * fn / np.array([s.inertia_per_length_kgm for s in sec])[idx]
-            )
-            self._static_dw = per_cell * f.mu_static
+            per_cell = self.dt_s * radius * fn / inertia_per_length
+            static_dw = per_cell * f.mu_static
             # each half of the trapezoidal source step may use half the capacity
-            self._half_static_dw = 0.5 * self._static_dw
+            self._half_static_dw = 0.5 * static_dw
             self._half_kinetic_dw = 0.5 * per_cell * f.mu_kinetic
             self._omega_c = f.omega_c_rad_s
-            self._grips = self._static_dw > 0  # cells with no side force cannot stick
+            self._grips = static_dw > 0  # cells with no side force cannot stick
             self.static_torque_cells_nm = radius * f.mu_static * fn * self.dx_cells
             self.kinetic_torque_cells_nm = radius * f.mu_kinetic * fn * self.dx_cells
         else:
-            self._static_dw = self._half_static_dw = None
+            self._half_static_dw = None
             self.static_torque_cells_nm = np.zeros(total)
             self.kinetic_torque_cells_nm = np.zeros(total)
         self._has_source = f is not None or string.damping_per_s > 0
@@ -390,7 +376,7 @@ class DrillStringPlant:
         b[:-1] = b[1:]
 
         i_td = self.string.top_drive_inertia_kgm2
-        h = 0.5 * dt * self._zeta_top / i_td
+        h = self._h_top
         w_old = st.omega_td_rad_s
         w_new = (w_old * (1 - h) + dt * (u + self._zeta_top * beta_top) / i_td) / (1 + h)
         w_mid = 0.5 * (w_old + w_new)
@@ -398,8 +384,7 @@ class DrillStringPlant:
         st.omega_td_rad_s = w_new
         st.tau_td_nm = self._zeta_top * (w_mid - beta_top)
 
-        i_bha = self.string.bha_inertia_kgm2
-        h = 0.5 * dt * self._zeta_bottom / i_bha
+        h = self._h_bha
         v_old = st.omega_dh_rad_s
         v_new = (v_old * (1 - h) + 2 * h * alpha_bottom) / (1 + h)
         b[-1] = (v_old + v_new) - alpha_bottom

@@ -92,6 +92,16 @@ class Section:
         return self.polar_moment_m4 * self.shear_modulus_pa
 
 
+def junction_coefficients(z: float) -> tuple[float, float, float, float]:
+    """Transmission/reflection at a junction with impedance ratio ``z = zeta_below/zeta_above``.
+
+    Returns ``(a1, a2, a3, a4)`` with ``alpha_below = a1·alpha_above + a2·beta_below`` and
+    ``beta_above = a3·alpha_above + a4·beta_below`` (speed and torque continuous; the
+    plant and the controllers' sampled model share it).
+    """
+    return 2 / (1 + z), (z - 1) / (1 + z), (1 - z) / (1 + z), 2 * z / (1 + z)
+
+
 @dataclass(frozen=True)
 class NormalForceProfile:
     """Normal (side) force per unit length against measured depth, linear in between.
