@@ -35,6 +35,13 @@ def scenario_context(name: str = "paper-b") -> ControlContext:
 
 
 @functools.cache
+def scenario_run(scenario: str, *overrides: str) -> tuple[RunResult, dict[str, Any]]:
+    """Run (once per session) a built-in scenario with config overrides; its metrics."""
+    sc = load_scenario(scenario, list(overrides))
+    result = simulate(sc)
+    return result, compute_metrics(result, sc.reference)
+
+
 def closed_loop(
     scenario: str, controller: str, params: tuple[tuple[str, Any], ...] = ()
 ) -> tuple[RunResult, dict[str, Any]]:
@@ -43,6 +50,4 @@ def closed_loop(
         f"{k}: {str(v).lower() if isinstance(v, bool) else v}"
         for k, v in (("name", controller), *params)
     )
-    sc = load_scenario(scenario, [f"controller={{{inner}}}"])
-    result = simulate(sc)
-    return result, compute_metrics(result, sc.reference)
+    return scenario_run(scenario, f"controller={{{inner}}}")

@@ -11,20 +11,7 @@ from controllers.transfer import ShiftedSum, StringTransfer
 from plant_emulator.model import DrillStringPlant
 from plant_emulator.params import Section, StringParams
 from tests.controllers.helpers import RPM, paper_reference, single_section
-from tests.plant.strings import COLLAR, PIPE
-
-HEAVY = {
-    "area_m2": 0.0093,
-    "polar_moment_m4": 5.6e-5,
-    "shear_modulus_pa": 6.1e10,
-    "density_kg_m3": 7850,
-}
-
-
-def three_sections() -> StringParams:
-    return StringParams(
-        (Section(1200, **PIPE), Section(400, **HEAVY), Section(130, **COLLAR)), 2900, 152.9
-    )
+from tests.plant.strings import COLLAR, PIPE, three_sections
 
 
 def test_one_section_reduces_to_the_closed_form():

@@ -2,25 +2,20 @@
 
 from __future__ import annotations
 
-import functools
-
 import pytest
 
 from bench.config import load_scenario
 from bench.errors import ConfigError
-from bench.metrics import compute_metrics
-from bench.simulate import build_context, simulate
+from bench.simulate import build_context
 from controllers.mid import MID, MIDParams
 from controllers.observer import DownholeObserver
+from tests.controllers.helpers import scenario_run
 
 NOISE_RAD_S = 0.001  # seeded, ≈ 0.01 rpm on ω_TD
 
 
-@functools.cache
 def run(*overrides: str):
-    sc = load_scenario("paper-a", ["controller.name=mid", *overrides])
-    result = simulate(sc)
-    return result, compute_metrics(result, sc.reference)
+    return scenario_run("paper-a", "controller.name=mid", *overrides)
 
 
 @pytest.mark.parametrize("noise", [0.0, NOISE_RAD_S])

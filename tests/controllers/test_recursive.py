@@ -6,7 +6,6 @@ Criteria of issue 3 on the plant of plant_emulator/model.py, metrics of DESIGN.m
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -17,10 +16,10 @@ from hypothesis import strategies as st
 import controllers
 from bench.config import load_scenario
 from bench.errors import ConfigError, InputError
-from bench.metrics import compute_metrics
-from bench.simulate import build_context, simulate
+from bench.simulate import build_context
 from controllers.base import Measurement, Mode
 from controllers.recursive import Recursive, RecursiveParams, default_bha_rate_per_s
+from tests.controllers.helpers import scenario_run
 
 RPM = 60.0 / (2.0 * math.pi)
 LIMIT_NM = 30000.0
@@ -29,12 +28,9 @@ LIMIT_NM = 30000.0
 NOISE_RAD_S = 0.001
 
 
-@functools.cache
 def run(scenario: str, *overrides: str):
     """Closed loop of ``recursive`` on a built-in scenario (cached per session)."""
-    sc = load_scenario(scenario, ["controller.name=recursive", *overrides])
-    result = simulate(sc)
-    return result, compute_metrics(result, sc.reference)
+    return scenario_run(scenario, "controller.name=recursive", *overrides)
 
 
 def release_time_s(result) -> float:
