@@ -255,7 +255,8 @@ class Codec:
         if not 0 <= node_offset <= MAX_NODE_OFFSET:
             raise ConfigError(f"node offset must be in 0..{MAX_NODE_OFFSET}, got {node_offset}")
         self.node_offset = node_offset
-        self.database = load_database(dbc_path)
+        self.dbc_path = Path(dbc_path)
+        self.database = load_database(self.dbc_path)
         frames: dict[str, FrameSpec] = {}
         self._messages: dict[str, Any] = {}
         self._value_signals: dict[str, frozenset[str]] = {}  # what encode() takes, per frame
@@ -496,7 +497,7 @@ class Codec:
     # ------------------------------------------------------------------ export
     def dbc_text(self) -> str:
         """The DBC with this bench's ids (for ``cantools decode`` of bench n > 0)."""
-        db = cantools.database.load_string(DBC_PATH.read_text(), database_format="dbc")
+        db = cantools.database.load_string(self.dbc_path.read_text(), database_format="dbc")
         for msg in db.messages:
             msg.frame_id += self.node_offset
         db.refresh()

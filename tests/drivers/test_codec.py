@@ -199,6 +199,15 @@ def test_dbc_for_another_bench_decodes_its_frames_with_cantools():
     assert decoded["torque"] == pytest.approx(-250.5)
 
 
+def test_dbc_text_exports_the_dbc_the_codec_was_made_from(tmp_path):
+    from drivers.codec import DBC_PATH
+
+    own = tmp_path / "own.dbc"
+    own.write_text(DBC_PATH.read_text() + '\nCM_ "a copy of the bench DBC";\n')
+    assert "a copy of the bench DBC" in Codec(0, dbc_path=own).dbc_text()
+    assert "a copy of the bench DBC" not in Codec(0).dbc_text()
+
+
 def test_clamp_reports_what_it_clipped():
     values, clipped = CODEC.clamp(
         "PLANT_MEAS", {"omega_td": 99.0, "tau_td": -1e6, "tau_motor": 1.0, "seq": 0}
