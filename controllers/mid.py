@@ -159,7 +159,8 @@ class MID(Controller):
     def requires(self) -> frozenset[str]:
         """Surface measurements plus what the downhole-speed source needs."""
         base = super().requires
-        if self.params.output_feedback:
+        if self.params.output_feedback and self.disturbance_source != "truth":
+            # the truth d̂ takes its viscous part off with ω_DH; else the observer's estimate
             base = base - {"omega_dh"}
         return SURFACE | base | self._source.requires
 

@@ -36,3 +36,13 @@ def test_output_feedback_mid_uses_the_observer_and_needs_no_truth():
     assert "omega_dh" not in law.requires and "disturbance" not in law.requires
     with pytest.raises(ConfigError, match="noise_rad_s"):
         MIDParams(noise_rad_s=-0.1)
+
+
+def test_output_feedback_mid_with_the_truth_disturbance_keeps_the_truth_speed():
+    # the truth d̂ removes its viscous part with ω_DH, so that source needs it as well
+    ctx = build_context(load_scenario("paper-b"))
+    params = MIDParams(output_feedback=True, disturbance_rejection=True, disturbance_source="truth")
+    law = MID(params, ctx)
+    assert {"omega_dh", "disturbance"} <= law.requires
+    model = MID(MIDParams(output_feedback=True, disturbance_rejection=True), ctx)
+    assert "omega_dh" not in model.requires
