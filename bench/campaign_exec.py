@@ -46,6 +46,7 @@ from bench.campaign_case import (
     shared_bus,
 )
 from bench.errors import BusError, ConfigError
+from bench.forking import signals_held
 
 logger = logging.getLogger(__name__)
 
@@ -71,20 +72,6 @@ class Job:
 OnStart = Callable[[Case], None]
 OnDone = Callable[[Case, CaseOutcome], None]
 OnTick = Callable[[list[tuple[Case, float]]], None]
-
-
-@contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
-    """SIGINT and SIGTERM held back during a clean-up (delivered after it)."""
-    try:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    except (ValueError, OSError):
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 @contextlib.contextmanager
@@ -151,7 +138,7 @@ class LocalExecutor:
                     spec = job.case.spec
                     if shared_bus(spec.bus):
                         spec = replace(spec, node_offset=slot)
-                    with _signals_held():  # a Ctrl-C now must not orphan the new child
+                    with signals_held():  # a Ctrl-C now must not orphan the new child
                         running[slot] = (job, CaseProcess(spec, job.out_dir).start())
                     if on_start is not None:
                         on_start(job.case)
@@ -175,7 +162,7 @@ class LocalExecutor:
                     on_tick([(j.case, p.elapsed_s) for j, p in running.values()])
         finally:
             if running:
-                with _signals_held():
+                with signals_held():
                     _stop_all([p for _, p in running.values()])
 
 
@@ -267,7 +254,7 @@ class DaskExecutor:
         quiet = logging.getLogger("distributed")
         level = quiet.level
         quiet.setLevel(logging.ERROR)
-        with _signals_held(), contextlib.ExitStack() as stack:
+        with signals_held(), contextlib.ExitStack() as stack:
             stack.callback(quiet.setLevel, level)
             try:
                 if self.client is not None:

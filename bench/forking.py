@@ -6,11 +6,30 @@ project's imports, which matters most under emulation in CI.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+
+
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM held back within the block, delivered after it.
+
+    For a clean-up (or a fork and its bookkeeping) that must run to its end; outside the
+    main thread or off POSIX it holds nothing.
+    """
+    try:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    except (ValueError, OSError):  # not the main thread / not POSIX
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def fork_with_pipe(target: Callable[[int], int]) -> tuple[int, int]:

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import BenchError, ConfigError, NodeCrashedError
-from bench.forking import fork_with_pipe
+from bench.forking import fork_with_pipe, signals_held
 from bench.run_node import FAULT_ENV, NODES, NodeJob, child_main
 from bench.side_channel import SideChannelReader
 from bench.simulate import RunResult
@@ -996,7 +996,7 @@ class RunSession:
     def _abort(self, err: BaseException) -> None:
         """Stop everything after ``err``; finalise the log with it recorded."""
         self.status = "interrupted" if isinstance(err, KeyboardInterrupt) else "error"
-        with _signals_blocked():
+        with signals_held():
             try:
                 self._stop_children(f"{type(err).__name__}: {err}")
             finally:
@@ -1014,7 +1014,7 @@ class RunSession:
         if self._closed:
             return
         self._closed = True
-        with _signals_blocked():
+        with signals_held():
             for child in self.children.values():
                 if not child.reap():
                     with contextlib.suppress(ProcessLookupError):
@@ -1039,20 +1039,6 @@ class RunSession:
         if exc is not None and not self._closed:
             self._abort(exc)
         self.close()
-
-
-@contextlib.contextmanager
-def _signals_blocked() -> Iterator[None]:
-    """SIGINT and SIGTERM held back (delivered after the block): clean-up runs to its end."""
-    try:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    except (ValueError, OSError):  # not the main thread / not POSIX
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _fileno(bus: Any) -> int | None:
