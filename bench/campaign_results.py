@@ -395,17 +395,18 @@ def _short(value: float | None) -> str:
     return f"{value:.2f}"
 
 
+def _judged_metrics(cases: Sequence[Case]) -> list[str]:
+    """The metrics any case has a criterion on, in first-seen order (the table columns)."""
+    return list(dict.fromkeys(c.metric for case in cases for c in case.criteria))
+
+
 def final_table(campaign: Campaign, cases: Sequence[Case], results: Sequence[CaseResult]) -> str:
     """One line per case: verdict, each criterion's value (``*`` where violated), why.
 
     Columns are the metrics any case is judged on; ``·`` where a case has no such criterion.
     """
     by_id = {r.case.case_id: r for r in results}
-    metrics: list[str] = []
-    for case in cases:
-        for c in case.criteria:
-            if c.metric not in metrics:
-                metrics.append(c.metric)
+    metrics = _judged_metrics(cases)
     header = ["case", "verdict", *metrics, "wall s", "note"]
     rows = [header]
     for case in cases:
@@ -446,11 +447,7 @@ def final_table(campaign: Campaign, cases: Sequence[Case], results: Sequence[Cas
 def markdown_table(cases: Sequence[Case], results: Sequence[CaseResult]) -> str:
     """The campaign's results as a markdown table (README figures)."""
     by_id = {r.case.case_id: r for r in results}
-    metrics: list[str] = []
-    for case in cases:
-        for c in case.criteria:
-            if c.metric not in metrics:
-                metrics.append(c.metric)
+    metrics = _judged_metrics(cases)
     lines = [
         "| case | verdict | " + " | ".join(metrics) + " |",
         "|---|---|" + "---|" * len(metrics),
@@ -461,11 +458,12 @@ def markdown_table(cases: Sequence[Case], results: Sequence[CaseResult]) -> str:
             continue
         judged = {c.metric for c in case.criteria}
         bad = {ch.metric for ch in r.verdict.violated}
-        cells = [
-            ("**" + _short(metric_value(r.metrics, m)) + "**" if m in bad else _short(
-                metric_value(r.metrics, m)))
-            if m in judged and r.outcome.metrics is not None else "·"
-            for m in metrics
-        ]  # fmt: skip
+        cells = []
+        for m in metrics:
+            if m not in judged or r.outcome.metrics is None:
+                cells.append("·")
+                continue
+            shown = _short(metric_value(r.metrics, m))
+            cells.append(f"**{shown}**" if m in bad else shown)
         lines.append(f"| {case.name} | {r.verdict.verdict} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
