@@ -21,7 +21,6 @@ import subprocess
 import sys
 import time
 import uuid
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,30 +29,28 @@ from drivers.codec import Codec
 from drivers.handshake import ControllerConfig, ControllerRole, PlantConfig, plant_role
 from drivers.port import Port
 from drivers.runtime import NodeLoop, run_in_process
+from plant_emulator.model import PlantOutput
 
 PERIOD = 0.01
-
-
-@dataclass(frozen=True)
-class _Sample:
-    t_s: float = 0.0
-    omega_td_rad_s: float = 1.0
-    tau_td_nm: float = 100.0
-    omega_dh_rad_s: float = 1.0
-    tau_motor_nm: float = 0.0
-    disturbance_nm: float = 0.0
-    stuck_fraction: float = 0.0
 
 
 class _NullPlant:
     """A plant that costs nothing: what is left is the bus and the codec."""
 
-    sample = _Sample()
+    sample = PlantOutput(
+        t_s=0.0,
+        omega_td_rad_s=1.0,
+        tau_td_nm=100.0,
+        omega_dh_rad_s=1.0,
+        tau_motor_nm=0.0,
+        disturbance_nm=0.0,
+        stuck_fraction=0.0,
+    )
 
-    def output(self) -> _Sample:
+    def output(self) -> PlantOutput:
         return self.sample
 
-    def step(self, tau_motor_nm: float, dt_s: float) -> _Sample:
+    def step(self, tau_motor_nm: float, dt_s: float) -> PlantOutput:
         return self.sample
 
 
