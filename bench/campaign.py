@@ -53,14 +53,19 @@ import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from bench import __version__
 from bench.campaign_case import IN_PROCESS_BUS, CaseSpec, check_bus, metric_value
-from bench.config import _Reader, load_document, load_scenario  # one-line key errors
-from bench.errors import ConfigError, UnknownNameError
+from bench.config import (  # _Reader: one-line key errors
+    _Reader,
+    load_document,
+    load_scenario,
+    packaged_names,
+    resolve_packaged,
+)
+from bench.errors import ConfigError
 
 #: Metrics a criterion may name (top level of :func:`bench.metrics.compute_metrics`).
 METRICS = (
@@ -287,21 +292,12 @@ class Verdict:
 # --------------------------------------------------------------------------- loading
 def builtin_names() -> list[str]:
     """Names of the campaigns shipped as package data."""
-    folder = resources.files("bench.campaigns")
-    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
+    return packaged_names("bench.campaigns")
 
 
 def resolve_campaign_path(name_or_path: str) -> tuple[str, Path]:
     """A built-in name or a path to a YAML file → (label, path)."""
-    candidate = Path(name_or_path)
-    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
-        if not candidate.is_file():
-            raise ConfigError(f"{name_or_path}: no such campaign file")
-        return str(candidate), candidate
-    if name_or_path not in builtin_names():
-        raise UnknownNameError("campaign", name_or_path, builtin_names())
-    path = Path(str(resources.files("bench.campaigns") / f"{name_or_path}.yaml"))
-    return f"{name_or_path}.yaml", path
+    return resolve_packaged("bench.campaigns", "campaign", name_or_path)
 
 
 def load_campaign(name_or_path: str) -> Campaign:

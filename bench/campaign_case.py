@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import fnmatch
+import importlib
 import logging
 import math
 import os
@@ -610,6 +611,9 @@ class CaseProcess:
 
     def start(self) -> CaseProcess:
         """Fork the child."""
+        # The children inherit what the parent has imported: load the closed loop's modules
+        # (controllers, scipy: the bulk of a case's imports) once here, not in every case.
+        importlib.import_module("bench.metrics")
         pid, read_fd = fork_with_pipe(lambda write_fd: _child(self.spec, self.out_dir, write_fd))
         self.pid, self.fd = pid, read_fd
         os.set_blocking(read_fd, False)

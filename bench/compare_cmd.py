@@ -8,8 +8,6 @@ import math
 import time
 from pathlib import Path
 
-from bench.compare import default_controllers, make_cases, markdown_table, run_cases
-from bench.config import builtin_names
 from bench.errors import ConfigError
 from bench.output import write_json
 
@@ -53,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the comparison, write the table and figures, print the table."""
     import controllers
+    from bench.compare import default_controllers, make_cases, markdown_table, run_cases
+    from bench.config import builtin_names
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration must be > 0, got {args.duration}")

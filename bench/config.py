@@ -16,16 +16,18 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from bench.errors import ConfigError, UnknownNameError
 from bench.schema import parse_params
-from controllers.reference import ReferenceSchedule, ReferenceStep
 from drivers.impairments import LinkImpairments, PathImpairment
 from plant_emulator.params import FrictionParams, NormalForceProfile, Section, StringParams
 from plant_emulator.survey import read_survey, soft_string_normal_force
+
+if TYPE_CHECKING:
+    from controllers.reference import ReferenceSchedule
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
@@ -69,23 +71,38 @@ class Scenario:
         return build_scenario(doc, self.source)
 
 
-def builtin_names() -> list[str]:
-    """Names of the scenarios shipped as package data."""
-    folder = resources.files("bench.scenarios")
+def packaged_names(package: str) -> list[str]:
+    """Names of the YAML files shipped as package data in ``package``, sorted."""
+    folder = resources.files(package)
     return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
-def resolve_scenario_path(name_or_path: str) -> tuple[str, Path]:
-    """A built-in name or a path to a YAML file → (label, path)."""
+def resolve_packaged(package: str, kind: str, name_or_path: str) -> tuple[str, Path]:
+    """A YAML path, or the name of one shipped in ``package`` → (label, path).
+
+    The label is the path as given, or ``<name>.yaml`` for a shipped one; ``kind``
+    (``scenario``, ``campaign``) names what is looked for in the errors.
+    """
     candidate = Path(name_or_path)
     if candidate.suffix in (".yaml", ".yml") or candidate.exists():
         if not candidate.is_file():
-            raise ConfigError(f"{name_or_path}: no such scenario file")
-        return candidate.name, candidate
-    if name_or_path not in builtin_names():
-        raise UnknownNameError("scenario", name_or_path, builtin_names())
-    path = Path(str(resources.files("bench.scenarios") / f"{name_or_path}.yaml"))
-    return f"{name_or_path}.yaml", path
+            raise ConfigError(f"{name_or_path}: no such {kind} file")
+        return str(candidate), candidate
+    names = packaged_names(package)
+    if name_or_path not in names:
+        raise UnknownNameError(kind, name_or_path, names)
+    return f"{name_or_path}.yaml", Path(str(resources.files(package) / f"{name_or_path}.yaml"))
+
+
+def builtin_names() -> list[str]:
+    """Names of the scenarios shipped as package data."""
+    return packaged_names("bench.scenarios")
+
+
+def resolve_scenario_path(name_or_path: str) -> tuple[str, Path]:
+    """A built-in name or a path to a YAML file → (label, path); the label is the file name."""
+    _, path = resolve_packaged("bench.scenarios", "scenario", name_or_path)
+    return path.name, path
 
 
 class _Loader(yaml.SafeLoader):
@@ -361,6 +378,10 @@ def build_scenario(doc: Mapping[str, Any], source: str, label: str | None = None
     grid = top.child("grid", {})
     cells = grid.integer("cells", 500, minimum=1)
     grid.finish()
+
+    # imported here: the controllers package pulls in scipy, which the CLI's start-up
+    # (bench.campaign -> bench.config for `drillbench --help`) must not pay for
+    from controllers.reference import ReferenceSchedule, ReferenceStep
 
     steps = []
     for key, item in top.items("reference"):

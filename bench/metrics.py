@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from bench.config import RPM_PER_RAD_S as _RPM
 from bench.simulate import RunResult
 from controllers.reference import ReferenceSchedule
 
-_RPM = 60.0 / (2.0 * math.pi)
 RESIDUAL_WINDOW_S = 10.0
 SETTLED_FOR_S = 1.0
 STICK_BELOW_RPM = 1.0

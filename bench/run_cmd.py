@@ -14,11 +14,9 @@ import math
 import sys
 from pathlib import Path
 
+from bench.config import RPM_PER_RAD_S as _RPM
 from bench.output import ProgressBar, format_metrics_table, write_csv, write_json
-from bench.simulate import CSV_COLUMNS, EXTRA_COLUMNS
 from bench.simulate_cmd import TABLE_KEYS, add_scenario_arguments, scenario_from_args
-
-_RPM = 60.0 / (2.0 * math.pi)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -116,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the HIL session; print progress, metrics and the log folder."""
     from bench.errors import NodeCrashedError
     from bench.run import RunOptions, Terminated, run_scenario, sigterm_raises
+    from bench.simulate import CSV_COLUMNS, EXTRA_COLUMNS
 
     scenario = _scenario(args)
     nodes = (args.node,) if args.node else ("plant", "controller")

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import controllers
+from bench.config import RPM_PER_RAD_S as _RPM
 from bench.config import Scenario
 from controllers.base import TRUTH, ControlContext, Controller, Measurement
 from drivers.impairments import LinkImpairments
@@ -23,7 +24,6 @@ from plant_emulator.model import DrillStringPlant, PlantOutput
 #: Columns every CSV has (DESIGN.md §5), then the extras we always write.
 CSV_COLUMNS = ("t_s", "omega_ref_rpm", "omega_td_rpm", "omega_dh_rpm", "tau_td_nm", "tau_motor_nm")
 EXTRA_COLUMNS = ("disturbance_nm", "stuck_fraction")
-_RPM = 60.0 / (2.0 * math.pi)
 
 
 @dataclass

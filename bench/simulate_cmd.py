@@ -8,10 +8,9 @@ import math
 import time
 from pathlib import Path
 
+from bench.config import RPM_PER_RAD_S as _RPM
 from bench.config import load_scenario
-from bench.metrics import compute_metrics
 from bench.output import ProgressBar, format_metrics_table, write_csv, write_json
-from bench.simulate import CSV_COLUMNS, EXTRA_COLUMNS, simulate
 
 TABLE_KEYS = (
     "controller",
@@ -22,7 +21,6 @@ TABLE_KEYS = (
     "peak_torque_nm",
     "rmse_rpm",
 )
-_RPM = 60.0 / (2.0 * math.pi)
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,6 +75,10 @@ def scenario_from_args(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     """Run the closed loop, write the outputs, print the metrics."""
+    # here, not at the CLI's start-up: they pull in numpy, the controllers and scipy
+    from bench.metrics import compute_metrics
+    from bench.simulate import CSV_COLUMNS, EXTRA_COLUMNS, simulate
+
     scenario = scenario_from_args(args)
     bar = ProgressBar(
         f"{scenario.name}/{scenario.controller_name}", enabled=False if args.quiet else None
