@@ -557,7 +557,6 @@ def _child(spec: CaseSpec, out_dir: Path | None, write_fd: int) -> int:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the executor stops us, not the terminal
     signal.signal(signal.SIGTERM, on_term)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     set_parent_death_signal(signal.SIGKILL)
     root = logging.getLogger()
     for handler in list(root.handlers):  # the verdicts are the terminal's; the log the rest
@@ -566,10 +565,16 @@ def _child(spec: CaseSpec, out_dir: Path | None, write_fd: int) -> int:
     root.setLevel(logging.INFO)
     for noisy in ("can", "can_remote", "distributed", "tornado", "asyncio"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    # SIGTERM is taken only inside the try (it stays blocked, as the fork left it, until
+    # then, and is blocked again for the write), so it always ends as an outcome
+    stop = {signal.SIGINT, signal.SIGTERM}
     try:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, stop)
         outcome = run_case(spec, out_dir)
     except KeyboardInterrupt as err:
         outcome = CaseOutcome(spec.case_id, INTERRUPTED, error=_first_line(err))
+    finally:
+        signal.pthread_sigmask(signal.SIG_BLOCK, stop)
     data = pickle.dumps(outcome, protocol=pickle.HIGHEST_PROTOCOL)
     view = memoryview(data)
     while view:

@@ -16,18 +16,16 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import yaml
 
 from bench.errors import ConfigError, UnknownNameError
 from bench.schema import parse_params
+from controllers.reference import ReferenceSchedule, ReferenceStep
 from drivers.impairments import LinkImpairments, PathImpairment
 from plant_emulator.params import FrictionParams, NormalForceProfile, Section, StringParams
 from plant_emulator.survey import read_survey, soft_string_normal_force
-
-if TYPE_CHECKING:
-    from controllers.reference import ReferenceSchedule
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
@@ -378,10 +376,6 @@ def build_scenario(doc: Mapping[str, Any], source: str, label: str | None = None
     grid = top.child("grid", {})
     cells = grid.integer("cells", 500, minimum=1)
     grid.finish()
-
-    # imported here: the controllers package pulls in scipy, which the CLI's start-up
-    # (bench.campaign -> bench.config for `drillbench --help`) must not pay for
-    from controllers.reference import ReferenceSchedule, ReferenceStep
 
     steps = []
     for key, item in top.items("reference"):

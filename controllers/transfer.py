@@ -32,7 +32,6 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from controllers.reference import ReferenceSchedule
 from plant_emulator.params import StringParams
@@ -280,6 +279,8 @@ def first_torsional_frequency_rad_s(string: StringParams) -> float:
         if fa == 0.0:
             return float(a)
         if fa * fb < 0:
+            from scipy.optimize import brentq  # scipy costs ~0.3 s: only when tuning
+
             return float(brentq(f, a, b, xtol=1e-12))
     raise ValueError("no torsional frequency found below 1.5x the quarter-wave frequency")
 
