@@ -29,6 +29,19 @@ def _receive(bus, n: int, timeout_s: float = 10.0) -> list:
     return got
 
 
+def _without_retries(frames) -> list:
+    """The frames less the plant's lockstep retries: a step unanswered within
+    ``retry_s`` is sent again byte for byte, and the recorder logs both copies (on a
+    loaded machine a short run has a few)."""
+    last: dict[int, bytes] = {}
+    kept = []
+    for m in frames.messages:
+        if last.get(m.arbitration_id) != bytes(m.data):
+            kept.append(m)
+        last[m.arbitration_id] = bytes(m.data)
+    return kept
+
+
 def _prioritise(pid: int) -> bool:
     """SCHED_FIFO for the relay process (a child of this test) where allowed."""
     try:
@@ -79,7 +92,8 @@ def test_frames_keep_their_recorded_spacing_within_1_ms_on_the_loopback_bus(logs
 def test_speed_only_and_loops(logs):
     log = open_log(logs["bus"])
     frames = recorded_frames(log, ["PLANT_MEAS"]).window(0.0, 2.0)
-    assert set(frames.names) == {"PLANT_MEAS"} and len(frames) == 200
+    assert set(frames.names) == {"PLANT_MEAS"} and len(_without_retries(frames)) == 200
+    n = len(frames)
     rx, tx = open_bus("virtual:review-speed"), open_bus("virtual:review-speed")
     try:
         stats = FramePlayer(tx, frames, speed=4.0, loops=2).play()
@@ -87,12 +101,12 @@ def test_speed_only_and_loops(logs):
     finally:
         rx.shutdown()
         tx.shutdown()
-    assert stats.loops == 2 and len(got) == 400
+    assert stats.loops == 2 and len(got) == 2 * n
     assert {m.arbitration_id for m in got} == {frames.messages[0].arbitration_id}
     stamps = np.array([m.timestamp for m in got])  # the virtual bus stamps on send
     one_pass = (frames.t_ns[-1] + frames.period_ns) / 4 / 1e9  # 0.5 s of log at 4×
-    assert stamps[200] - stamps[0] == pytest.approx(one_pass, abs=0.01)
-    assert stamps[199] - stamps[0] == pytest.approx(frames.t_ns[-1] / 4 / 1e9, abs=0.01)
+    assert stamps[n] - stamps[0] == pytest.approx(one_pass, abs=0.01)
+    assert stamps[n - 1] - stamps[0] == pytest.approx(frames.t_ns[-1] / 4 / 1e9, abs=0.01)
 
 
 def test_ids_work_as_well_as_names_and_unknown_names_are_listed(logs):
@@ -110,7 +124,9 @@ def test_cli_replays_on_a_virtual_bus_and_restores_the_priority(logs, capsys):
                  "--only", "PLANT_MEAS,PLANT_TRUTH"])  # fmt: skip
     assert code == 0
     out = capsys.readouterr().out
-    assert "1600 frames" in out and "lateness p50" in out
+    frames = recorded_frames(open_log(logs["bus"]), ["PLANT_MEAS", "PLANT_TRUTH"])
+    assert len(_without_retries(frames)) == 1600  # 8 s at 100 Hz, two frames a step
+    assert f"{len(frames)} frames" in out and "lateness p50" in out
     if before is not None:
         assert os.sched_getscheduler(0) == before
 
