@@ -23,6 +23,7 @@ import yaml
 
 import controllers
 from bench.config import load_scenario
+from bench.errors import BenchError
 from bench.simulate import build_context
 from controllers.base import ControlContext, Measurement
 from controllers.reference import ReferenceSchedule
@@ -73,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("controller", help="controller name (e.g. ztorque, stiff_pi)")
     parser.add_argument("--scenario", default="paper-c", help="top section and period from")
     parser.add_argument(
+        "--period-s", type=float, default=None, help="control period, s (default: the scenario's)"
+    )
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -80,6 +84,14 @@ def main(argv: list[str] | None = None) -> int:
         help="controller parameter (YAML value); repeatable",
     )
     args = parser.parse_args(argv)
+    try:
+        return _report(args, parser)
+    except BenchError as err:
+        print(f"top_reflection: {err}", file=sys.stderr)
+        return 2
+
+
+def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     scenario = load_scenario(args.scenario)
     params = {}
     for item in args.set:
@@ -87,19 +99,24 @@ def main(argv: list[str] | None = None) -> int:
         if not sep:
             parser.error(f"--set {item!r}: expected PARAM=VALUE")
         params[key.strip()] = yaml.safe_load(value)
+    if args.period_s is not None and not args.period_s > 0:
+        parser.error(f"--period-s must be > 0, got {args.period_s!r}")
     base = build_context(scenario)
+    period = base.period_s if args.period_s is None else args.period_s
     # no torque limit and no reference: the linear response of the law alone
-    context = ControlContext(base.string, ReferenceSchedule([]), 1e12, base.period_s)
+    context = ControlContext(base.string, ReferenceSchedule([]), 1e12, period)
     section = scenario.string.sections[0]
     inertia = scenario.string.top_drive_inertia_kgm2
     rows = []
-    for f in FREQUENCIES_HZ:
+    nyquist_hz = 0.5 / period
+    extra = [f for f in (60, 80, 100, 150, 200, 245) if f < 0.98 * nyquist_hz]
+    for f in [f for f in FREQUENCIES_HZ if f < nyquist_hz] + extra:
         r = reflection(
             lambda: controllers.create(args.controller, params, context),
             f,
             section.impedance_nms,
             inertia,
-            scenario.control_period_s,
+            period,
         )
         rows.append((f, abs(r)))
         print(f"{f:6g} Hz  |R| = {abs(r):.3f}", flush=True)

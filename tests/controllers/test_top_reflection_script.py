@@ -64,3 +64,12 @@ def test_cli_prints_the_worst_frequency(capsys):
     assert _script().main(["stiff_pi"]) == 0
     out = capsys.readouterr().out
     assert "max |R| = " in out and out.count("|R| = ") == 18
+
+
+def test_cli_errors_are_one_line_and_exit_2(capsys):
+    assert _script().main(["nope"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown controller 'nope'" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit) as exited:
+        _script().main(["ztorque", "--period-s", "0"])
+    assert exited.value.code == 2
