@@ -48,6 +48,20 @@ know — from lowering the speed for good: at DC the drive is stiff, at the tors
 frequencies it is matched (Kyllingstad 2017, ZTorque; the industrial form is
 ``ω_sp − k·HP(τ_pipe)/ζ``).
 
+Wave prediction (an extension; off by default)
+---------------------------------------------
+``wave_prediction: true`` feeds the band with the β deviation *predicted* L periods ahead
+from the surface data (:class:`~controllers.wave_predictor.TopWavePredictor`: the
+string model inverted sideways from the top, the BHA integrated forward) and swaps the
+first-order band for a 4th-order Butterworth at ``prediction_band_hz`` (default 6 Hz),
+with ``L = 1/2 + (its DC group delay)/h``: the hold's half period and the filter's lag
+are paid for with the lead, so the drive matches well into the 1-8 Hz that the release
+of scenario C leaves ringing, and the steep roll-off keeps the law passive where the
+interpolated prediction is poor (above ~20 Hz).  The prediction holds while the whole
+string slides: without disturbance rejection it is used from the start (a frictionless
+string), with it from 3·t_tot after the law takes over (the release has reached the top
+after t_tot; the history read, ~2·t_tot, then postdates it), blended in over 1 s.
+
 ZTorque + feedforward (paper §III-B, eqs 33-39)
 -----------------------------------------------
 The set-point and a feedforward torque come from the planned downhole reference ω_ref
@@ -69,8 +83,14 @@ import math
 from dataclasses import dataclass
 
 from bench.errors import ConfigError
-from controllers.base import ControlContext, Controller, ControllerParams, Measurement
+from controllers.base import ControlContext, Controller, ControllerParams, Measurement, Mode
 from controllers.transfer import ShiftedSum, StringTransfer, first_torsional_frequency_rad_s
+from controllers.wave_predictor import ButterworthBand, TopWavePredictor
+
+#: Time over which the predicted band takes over from the first-order one, s.
+PREDICTION_BLEND_S = 1.0
+#: With disturbance rejection the prediction starts this many t_tot after the release.
+PREDICTION_START_T_TOT = 3.0
 
 
 @dataclass(frozen=True)
@@ -93,6 +113,11 @@ class ZTorqueParams(ControllerParams):
     absorption_hz : float
         Corner of the absorption band (low-pass on the β deviation), Hz; 0: broadband
         (exact matching, but not passive at high frequency: see the module docstring).
+    wave_prediction : bool
+        Predict the upgoing wave from the string model and match it behind a steep band
+        (see the module docstring).
+    prediction_band_hz : float
+        Corner of the 4th-order Butterworth band used with ``wave_prediction``, Hz.
     """
 
     impedance_gain: float = 1.0
@@ -101,6 +126,8 @@ class ZTorqueParams(ControllerParams):
     torque_compensation: bool = True
     highpass_hz: float | None = None
     absorption_hz: float = 1.0
+    wave_prediction: bool = False
+    prediction_band_hz: float = 6.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -109,6 +136,8 @@ class ZTorqueParams(ControllerParams):
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not self.absorption_hz >= 0:
             raise ConfigError(f"absorption_hz must be >= 0, got {self.absorption_hz!r}")
+        if not (self.prediction_band_hz > 0 and math.isfinite(self.prediction_band_hz)):
+            raise ConfigError(f"prediction_band_hz must be > 0, got {self.prediction_band_hz!r}")
         for name in ("speed_ki_nm", "highpass_hz"):
             value = getattr(self, name)
             if value is not None and not value >= 0:
@@ -179,10 +208,39 @@ class ZTorque(Controller):
             self._band_s = 0.0
             self._band_gain = 1.0
         self._dbeta_band = 0.0  # band-limited β deviation, rad/s
+        self._predictor: TopWavePredictor | None = None
+        self._steep_band: ButterworthBand | None = None
+        self._prediction_from_s = math.inf
+        if params.wave_prediction:
+            self._init_prediction(params, context)
         # explicit state
         self._lp_nm = 0.0  # low-passed torque deviation, N·m
         self._dbeta_prev: float | None = None  # previous deviation β_e − ω_sp, rad/s
         self._integral_rad = 0.0  # ∫(ω* − ω_TD) dt, rad
+
+    def _init_prediction(self, params: ZTorqueParams, context: ControlContext) -> None:
+        from controllers.observer import CharacteristicModel
+
+        period = context.period_s
+        band = ButterworthBand(params.prediction_band_hz, period)
+        lead = 0.5 + band.group_delay_s / period
+        try:
+            self._predictor = TopWavePredictor(CharacteristicModel.of(context.string, period), lead)
+        except ConfigError as err:
+            raise ConfigError(
+                f"prediction_band_hz={params.prediction_band_hz!r}: {err}; "
+                "a higher corner lags less and needs less lead"
+            ) from err
+        self._steep_band = band
+        self.prediction_lead_steps = lead
+        if self.mode is Mode.OFF:
+            self._prediction_from_s = 0.0  # no release to wait for: a frictionless string
+
+    def _prediction_weight(self, t_s: float) -> float:
+        """0 → 1: the share of the predicted band in the realised one."""
+        if self._predictor is None or not self._predictor.ready or self.holding:
+            return 0.0
+        return min(max((t_s - self._prediction_from_s) / PREDICTION_BLEND_S, 0.0), 1.0)
 
     def _plan(self, t_s: float) -> Plan:
         """Plain ZTorque: the reference itself as set-point, TD inertia feedforward only."""
@@ -202,6 +260,10 @@ class ZTorque(Controller):
     def _enter_cancel(self, t_s: float) -> None:
         self._integral_rad = 0.0
         self._lp_nm = 0.0
+        if self._predictor is not None:
+            self._prediction_from_s = (
+                t_s + PREDICTION_START_T_TOT * self.context.string.total_transport_time_s
+            )
 
     def _step(self, meas: Measurement, t_s: float) -> float:
         p = self.params
@@ -221,6 +283,8 @@ class ZTorque(Controller):
             band = dbeta
             dbeta_rate = 0.0 if self._dbeta_prev is None else (dbeta - self._dbeta_prev) / dt
         self._dbeta_prev = dbeta
+        if self._predictor is not None:
+            band, dbeta_rate = self._predicted_band(meas, dbeta, band, dbeta_rate, t_s)
         target = plan.omega_rad_s + ratio * band
         error = target - meas.omega_td_rad_s
         load = meas.tau_td_nm - tau_exp if p.torque_compensation else 0.0
@@ -242,6 +306,18 @@ class ZTorque(Controller):
             feedback_nm=u - plan.torque_mid_nm,
         )
         return u
+
+    def _predicted_band(
+        self, meas: Measurement, dbeta: float, band: float, rate: float, t_s: float
+    ) -> tuple[float, float]:
+        """The band (and its rate) blended towards the steep band of the predicted β."""
+        beta = meas.omega_td_rad_s - meas.tau_td_nm / self._zeta
+        self._predictor.push(2.0 * meas.omega_td_rad_s - beta, beta)
+        weight = self._prediction_weight(t_s)
+        increment = self._predictor.increment() if weight > 0 else 0.0
+        steep, steep_rate = self._steep_band.step(dbeta + increment)
+        self._record(wave_increment_rad_s=increment, prediction_weight=weight)
+        return band + weight * (steep - band), rate + weight * (steep_rate - rate)
 
 
 class ZTorqueFF(ZTorque):

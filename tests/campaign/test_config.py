@@ -258,6 +258,7 @@ def test_the_builtin_campaigns_load_and_expand():
         "paper-a/stiff_pi", "paper-a/softtorque", "paper-a/ztorque",
     }  # fmt: skip
     assert "paper-b/ztorque_ff + DR" not in expected
+    assert "paper-c/ztorque_ff + DR" not in expected  # with its wave prediction
     assert "paper-c/mid + DR" in expected
     latency = load_campaign("latency")
     assert {"latency_ms", "torque_lsb_nm", "controller"} <= set(latency.axes)

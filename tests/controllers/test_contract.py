@@ -20,9 +20,19 @@ CONTEXT = scenario_context("paper-b")  # friction, two sections: every feature i
 LIMIT = CONTEXT.torque_limit_nm
 
 # (name, params) pairs: every controller as configured by default, and with the
-# switching-mode disturbance rejection
-VARIANTS = [(n, {}) for n in NAMES] + [(n, {"disturbance_rejection": True}) for n in NAMES]
-IDS = [f"{n}{'+DR' if p else ''}" for n, p in VARIANTS]
+# switching-mode disturbance rejection; and ZTorque's wave prediction, with and without it
+VARIANTS = (
+    [(n, {}) for n in NAMES]
+    + [(n, {"disturbance_rejection": True}) for n in NAMES]
+    + [("ztorque_ff", {"wave_prediction": True}), ("ztorque_ff", {"wave_prediction": True,
+                                                                  "disturbance_rejection": True})]
+)  # fmt: skip
+IDS = [
+    n
+    + ("+DR" if p.get("disturbance_rejection") else "")
+    + ("+WP" if p.get("wave_prediction") else "")
+    for n, p in VARIANTS
+]
 
 
 def make(name, params=None):

@@ -1,0 +1,127 @@
+"""ZTorque's wave prediction: the predictor against the plant, its band, its limits, and
+the closed loop it is for (scenario C) and must not spoil (a long frictionless run)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import controllers
+from bench.errors import ConfigError
+from controllers.observer import CharacteristicModel
+from controllers.wave_predictor import ButterworthBand, TopWavePredictor
+from plant_emulator.model import DrillStringPlant
+from plant_emulator.params import Section, StringParams
+from tests.controllers.helpers import closed_loop, scenario_context, scenario_run
+from tests.controllers.test_friction_scenarios import dr_params, summary
+from tests.plant.strings import PIPE
+
+PERIOD = 0.01
+COLLAR = {"area_m2": 0.0229, "polar_moment_m4": 1.49e-4, "shear_modulus_pa": 6.7e10,
+          "density_kg_m3": 7850.0}  # fmt: skip
+#: Pipe and collar of Table 1, lossless: the predictor's model is then exact.
+STRING = StringParams((Section(1370.0, **PIPE), Section(130.0, **COLLAR)), 2900.0, 152.9, 0.0)
+
+
+def plant_run(lead_steps: float, steps: int = 1500):
+    """Predicted and actual ``β(k+L) − β(k)`` at the top of a lossless two-section plant
+    driven from rest by a motor torque at 0.7 and 3 Hz (every wave in it was launched by
+    the top, as in a run; initial waves would need initial boundary states to match)."""
+    plant = DrillStringPlant(STRING, PERIOD, 300)
+    zeta = STRING.sections[0].impedance_nms
+    predictor = TopWavePredictor(CharacteristicModel.of(STRING, PERIOD), lead_steps)
+    out = plant.output()
+    beta, predicted = [], []
+    for k in range(steps):
+        b = out.omega_td_rad_s - out.tau_td_nm / zeta
+        predictor.push(2.0 * out.omega_td_rad_s - b, b)
+        beta.append(b)
+        predicted.append(predictor.increment() if predictor.ready else np.nan)
+        t = k * PERIOD
+        out = plant.step(2000.0 * math.sin(1.4 * math.pi * t) + 1000.0 * math.sin(6 * math.pi * t),
+                         PERIOD)  # fmt: skip
+    beta = np.array(beta)
+    lead = round(lead_steps)
+    actual = beta[lead:] - beta[:-lead]
+    return np.array(predicted)[:-lead], actual
+
+
+@pytest.mark.parametrize("lead", [1, 4, 7])
+def test_the_predicted_increment_is_the_plants(lead):
+    predicted, actual = plant_run(float(lead))
+    ok = np.isfinite(predicted)
+    assert ok.sum() > 1000  # ready after one window (~2 t_tot): most of the run is checked
+    error = np.abs(predicted[ok] - actual[ok])
+    # the plant rounds the collar to whole cells (131.5 m for 130) and the model reads
+    # between samples: about 1 % here
+    assert error.max() <= 0.02 * np.abs(actual[ok]).max(), (error.max(), np.abs(actual).max())
+    # and it is a prediction: holding the last increment instead is far off
+    held = np.abs(np.r_[np.nan * np.ones(lead), actual[:-lead]][ok] - actual[ok])
+    assert np.nanmax(held) > 10 * error.max()
+
+
+def test_before_a_whole_window_it_predicts_nothing():
+    predictor = TopWavePredictor(CharacteristicModel.of(STRING, PERIOD), 3.0)
+    for _ in range(predictor.window - 1):
+        predictor.push(1.0, 0.5)
+        assert not predictor.ready and predictor.increment() == 0.0
+    predictor.push(1.0, 0.5)
+    assert predictor.ready
+    assert predictor.taps < 40  # a short dot product, not a model run per step
+
+
+def test_a_lead_beyond_the_collar_round_trip_is_refused():
+    model = CharacteristicModel.of(STRING, PERIOD)
+    limit = math.floor(2 * model.delay_steps[-1])  # whole periods of the collar's round trip
+    TopWavePredictor(model, limit)  # the limit itself is fine
+    with pytest.raises(ConfigError, match="round trip"):
+        TopWavePredictor(model, limit + 0.1)
+    with pytest.raises(ConfigError, match="prediction_band_hz=2"):
+        # a 2 Hz Butterworth lags ~0.21 s: more lead than 89 ms of collar allow
+        controllers.create("ztorque_ff", {"wave_prediction": True, "prediction_band_hz": 2},
+                           scenario_context("paper-c"))  # fmt: skip
+    with pytest.raises(ConfigError, match="prediction_band_hz"):
+        controllers.create("ztorque", {"prediction_band_hz": 0}, scenario_context("paper-c"))
+
+
+def test_the_band_is_a_4th_order_butterworth():
+    band = ButterworthBand(6.0, PERIOD)
+    # s^4 + 2.6131 s^3 + …: DC group delay 2.6131/ω_c
+    assert band.group_delay_s == pytest.approx(2.6131259 / (2 * math.pi * 6.0), rel=1e-6)
+    for f_hz, expected in ((2.0, 1.0 / math.sqrt(1 + (2 / 6) ** 8)), (12.0, 1 / math.sqrt(257))):
+        y = np.array([band.step(math.sin(2 * math.pi * f_hz * k * PERIOD))[0] for k in range(3000)])
+        amplitude = 0.5 * np.ptp(y[1000:])
+        hold = abs(math.sin(math.pi * f_hz * PERIOD) / (math.pi * f_hz * PERIOD))  # sample-hold
+        assert amplitude == pytest.approx(expected * hold, rel=0.02)
+
+
+def test_the_lead_pays_for_the_hold_and_the_band():
+    ctrl = controllers.create("ztorque_ff", {"wave_prediction": True}, scenario_context("paper-c"))
+    expected = 0.5 + 2.6131259 / (2 * math.pi * 6.0) / PERIOD
+    assert ctrl.prediction_lead_steps == pytest.approx(expected, rel=1e-6)
+
+
+def test_wave_prediction_is_what_brings_c_below_5_rpm():
+    """C, with the DR adjustments: the first plateau rings at 6.8 rpm without prediction."""
+    params = dr_params("paper-c", "ztorque_ff")
+    assert ("wave_prediction", True) in params
+    without = tuple((k, False if k == "wave_prediction" else v) for k, v in params)
+    _, with_it = closed_loop("paper-c", "ztorque_ff", params)
+    _, plain = closed_loop("paper-c", "ztorque_ff", without)
+    first = [m["windows"][0]["residual_osc_rpm"] for m in (with_it, plain)]
+    assert first[0] < 5.0 <= first[1], (summary(with_it), summary(plain))
+    assert with_it["stick_slip_events"] == 0
+
+
+def test_a_long_frictionless_run_stays_quiet():
+    """300 s of A (the reference is still from 70 s): a mode the predicted band fed
+    (|R| > 1 somewhere) would grow from rounding noise; the torque stays put instead."""
+    run, _ = scenario_run("paper-a", "duration_s=300",
+                          "controller={name: ztorque_ff, wave_prediction: true}")  # fmt: skip
+    t, u = run.t_s, run.tau_motor_nm
+    weight = run.internals["prediction_weight"]
+    assert weight[t > 10].min() == 1.0  # in use from early on
+    late = [np.ptp(u[(t >= a) & (t < a + 50)]) for a in (150, 250)]
+    assert late[1] <= late[0] + 1.0 and late[1] < 50.0, late
