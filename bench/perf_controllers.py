@@ -1,5 +1,6 @@
 """Controller benchmark: compute time per control step, median and p99 (µs), for every
-registered controller in state feedback and, where the law offers it, output feedback.
+registered controller in state feedback and, where the law offers them, output feedback
+and ZTorque's wave prediction.
 
 Each controller runs its closed loop once on scenario B with the disturbance rejection
 (all modes visited); its measurements are then replayed into fresh instances a few
@@ -74,6 +75,8 @@ def run(args: argparse.Namespace) -> list[dict]:
         variants = [("state", {})]
         if "output_feedback" in fields:
             variants.append(("output", {"output_feedback": True}))
+        if "wave_prediction" in fields:
+            variants.append(("prediction", {"wave_prediction": True}))
         for feedback, extra in variants:
             params = {"disturbance_rejection": True, **extra}
             row = {"controller": name, "feedback": feedback}
