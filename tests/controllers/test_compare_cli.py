@@ -65,7 +65,9 @@ def test_perf_controllers_rows_cover_every_controller_and_variant():
     import controllers
 
     assert {r["controller"] for r in rows} == set(controllers.names())
+    variants = {(r["controller"], r["feedback"]) for r in rows}
+    assert {("mid", "output"), ("recursive", "output"), ("ztorque_ff", "prediction")} <= variants
     for row in rows:
-        assert row["feedback"] in ("state", "output")
+        assert row["feedback"] in ("state", "output", "prediction")
         if row["median_us"] is not None:
             assert 0 < row["median_us"] <= row["p99_us"]
