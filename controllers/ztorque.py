@@ -59,8 +59,9 @@ are paid for with the lead, so the drive matches well into the 1-8 Hz that the r
 of scenario C leaves ringing, and the steep roll-off keeps the law passive where the
 interpolated prediction is poor (above ~20 Hz).  The prediction holds while the whole
 string slides: without disturbance rejection it is used from the start (a frictionless
-string), with it from 3·t_tot after the law takes over (the release has reached the top
-after t_tot; the history read, ~2·t_tot, then postdates it), blended in over 1 s.
+string; with friction it needs the rejection), with it from 3·t_tot after the law takes
+over (the release has reached the top after t_tot; the history read, ~2·t_tot, then
+postdates it), blended in over 1 s.
 
 ZTorque + feedforward (paper §III-B, eqs 33-39)
 -----------------------------------------------
@@ -234,6 +235,12 @@ class ZTorque(Controller):
         self._steep_band = band
         self.prediction_lead_steps = lead
         if self.mode is Mode.OFF:
+            if context.string.friction is not None:
+                raise ConfigError(
+                    "wave_prediction on a string with side friction needs "
+                    "disturbance_rejection: true (the model holds while the whole string "
+                    "slides, and only the switching mode says when the release is over)"
+                )
             self._prediction_from_s = 0.0  # no release to wait for: a frictionless string
 
     def _prediction_weight(self, t_s: float) -> float:

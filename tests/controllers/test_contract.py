@@ -20,12 +20,11 @@ CONTEXT = scenario_context("paper-b")  # friction, two sections: every feature i
 LIMIT = CONTEXT.torque_limit_nm
 
 # (name, params) pairs: every controller as configured by default, and with the
-# switching-mode disturbance rejection; and ZTorque's wave prediction, with and without it
+# switching-mode disturbance rejection; and ZTorque's wave prediction (which needs it here)
 VARIANTS = (
     [(n, {}) for n in NAMES]
     + [(n, {"disturbance_rejection": True}) for n in NAMES]
-    + [("ztorque_ff", {"wave_prediction": True}), ("ztorque_ff", {"wave_prediction": True,
-                                                                  "disturbance_rejection": True})]
+    + [("ztorque_ff", {"wave_prediction": True, "disturbance_rejection": True})]
 )  # fmt: skip
 IDS = [
     n

@@ -86,6 +86,15 @@ def test_a_lead_beyond_the_collar_round_trip_is_refused():
         controllers.create("ztorque", {"prediction_band_hz": 0}, scenario_context("paper-c"))
 
 
+def test_with_friction_it_needs_the_disturbance_rejection():
+    """A stuck string breaks the model; only the switching mode knows when it slides."""
+    with pytest.raises(ConfigError, match="disturbance_rejection: true"):
+        controllers.create("ztorque_ff", {"wave_prediction": True}, scenario_context("paper-c"))
+    params = {"wave_prediction": True, "disturbance_rejection": True}
+    ctrl = controllers.create("ztorque_ff", params, scenario_context("paper-c"))
+    assert ctrl.prediction_lead_steps > 0
+
+
 def test_the_band_is_a_4th_order_butterworth():
     band = ButterworthBand(6.0, PERIOD)
     # s^4 + 2.6131 s^3 + …: DC group delay 2.6131/ω_c
@@ -98,7 +107,7 @@ def test_the_band_is_a_4th_order_butterworth():
 
 
 def test_the_lead_pays_for_the_hold_and_the_band():
-    ctrl = controllers.create("ztorque_ff", {"wave_prediction": True}, scenario_context("paper-c"))
+    ctrl = controllers.create("ztorque_ff", {"wave_prediction": True}, scenario_context("paper-a"))
     expected = 0.5 + 2.6131259 / (2 * math.pi * 6.0) / PERIOD
     assert ctrl.prediction_lead_steps == pytest.approx(expected, rel=1e-6)
 
