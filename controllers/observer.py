@@ -417,6 +417,59 @@ class LinearPredictor:
         return self._w_state @ z + self.d_weights * d_nm
 
 
+class ButterworthLowPass:
+    """Butterworth low-pass of any order with its derivative, exact for a held input.
+
+    The n-th order sibling of :class:`SecondOrderLowPass` (same ZOH discretisation by the
+    augmented matrix exponential), in controllable canonical form with the analog
+    prototype's poles ``ω_c·e^{jπ(2k+n−1)/(2n)}``.  Unlike it, :meth:`step` returns the
+    output and rate at the *start* of the period the input is held over, and the filter
+    starts at rest at zero (it filters deviations).
+
+    Parameters
+    ----------
+    order : int
+        n (≥ 1).
+    cutoff_hz : float
+        −3 dB frequency, Hz.
+    period_s : float
+        Sample period h, s.
+    """
+
+    __slots__ = ("_a", "_ad", "_b", "_bd", "_c", "_x", "group_delay_s")
+
+    def __init__(self, order: int, cutoff_hz: float, period_s: float) -> None:
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0) or order < 1:
+            raise ConfigError(f"Butterworth order {order!r}, cutoff {cutoff_hz!r} Hz: invalid")
+        wc = 2.0 * math.pi * cutoff_hz
+        k = np.arange(1, order + 1)
+        den = np.poly(wc * np.exp(1j * math.pi * (2 * k + order - 1) / (2 * order))).real
+        a = np.zeros((order, order))
+        a[0] = -den[1:]
+        a[1:, :-1] = np.eye(order - 1)
+        b = np.zeros(order)
+        b[0] = 1.0
+        c = np.zeros(order)
+        c[-1] = wc**order  # unit gain at DC
+        aug = np.zeros((order + 1, order + 1))
+        aug[:order, :order] = a * period_s
+        aug[:order, order] = b * period_s
+        e = _expm(aug)
+        self._a, self._b, self._c = a, b, c
+        self._ad, self._bd = e[:order, :order], e[:order, order]
+        self._x = np.zeros(order)
+        #: Group delay at DC, s (den[-2]/den[-1]: the numerator is a constant).
+        self.group_delay_s = float(den[-2] / den[-1])
+
+    def step(self, x: float) -> tuple[float, float]:
+        """Feed this period's input; the output and its time derivative at this step."""
+        state = self._x
+        y = float(self._c @ state)
+        rate = float(self._c @ (self._a @ state + self._b * x))
+        self._x = self._ad @ state + self._bd * x
+        return y, rate
+
+
 class LowPass2:
     """Second-order Butterworth low-pass, discretised by the bilinear transform.
 

@@ -85,9 +85,12 @@ from dataclasses import dataclass
 
 from bench.errors import ConfigError
 from controllers.base import ControlContext, Controller, ControllerParams, Measurement, Mode
+from controllers.observer import ButterworthLowPass, CharacteristicModel
 from controllers.transfer import ShiftedSum, StringTransfer, first_torsional_frequency_rad_s
-from controllers.wave_predictor import ButterworthBand, TopWavePredictor
+from controllers.wave_predictor import TopWavePredictor
 
+#: Order of the Butterworth band behind the wave prediction.
+PREDICTION_BAND_ORDER = 4
 #: Time over which the predicted band takes over from the first-order one, s.
 PREDICTION_BLEND_S = 1.0
 #: With disturbance rejection the prediction starts this many t_tot after the release.
@@ -210,7 +213,7 @@ class ZTorque(Controller):
             self._band_gain = 1.0
         self._dbeta_band = 0.0  # band-limited β deviation, rad/s
         self._predictor: TopWavePredictor | None = None
-        self._steep_band: ButterworthBand | None = None
+        self._steep_band: ButterworthLowPass | None = None
         self._prediction_from_s = math.inf
         if params.wave_prediction:
             self._init_prediction(params, context)
@@ -220,10 +223,8 @@ class ZTorque(Controller):
         self._integral_rad = 0.0  # ∫(ω* − ω_TD) dt, rad
 
     def _init_prediction(self, params: ZTorqueParams, context: ControlContext) -> None:
-        from controllers.observer import CharacteristicModel
-
         period = context.period_s
-        band = ButterworthBand(params.prediction_band_hz, period)
+        band = ButterworthLowPass(PREDICTION_BAND_ORDER, params.prediction_band_hz, period)
         lead = 0.5 + band.group_delay_s / period
         try:
             self._predictor = TopWavePredictor(CharacteristicModel.of(context.string, period), lead)

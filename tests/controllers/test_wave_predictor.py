@@ -10,8 +10,8 @@ import pytest
 
 import controllers
 from bench.errors import ConfigError
-from controllers.observer import CharacteristicModel
-from controllers.wave_predictor import ButterworthBand, TopWavePredictor
+from controllers.observer import ButterworthLowPass, CharacteristicModel
+from controllers.wave_predictor import TopWavePredictor
 from plant_emulator.model import DrillStringPlant
 from plant_emulator.params import Section, StringParams
 from tests.controllers.helpers import closed_loop, scenario_context, scenario_run
@@ -96,7 +96,7 @@ def test_with_friction_it_needs_the_disturbance_rejection():
 
 
 def test_the_band_is_a_4th_order_butterworth():
-    band = ButterworthBand(6.0, PERIOD)
+    band = ButterworthLowPass(4, 6.0, PERIOD)
     # s^4 + 2.6131 s^3 + …: DC group delay 2.6131/ω_c
     assert band.group_delay_s == pytest.approx(2.6131259 / (2 * math.pi * 6.0), rel=1e-6)
     for f_hz, expected in ((2.0, 1.0 / math.sqrt(1 + (2 / 6) ** 8)), (12.0, 1 / math.sqrt(257))):
