@@ -738,6 +738,20 @@ class CaseProcess:
             self.terminate(TIMEOUT)
 
 
+def stop_cases(procs: list[CaseProcess]) -> None:
+    """SIGTERM every case child, wait for them (bounded), SIGKILL the rest, reap all."""
+    for p in procs:
+        p.terminate(INTERRUPTED)
+    deadline = time.monotonic() + TERM_GRACE_S
+    left = list(procs)
+    while left and time.monotonic() < deadline:
+        left = [p for p in left if p.poll() is None]
+        if left:
+            time.sleep(0.02)
+    for p in procs:
+        p.kill()
+
+
 def run_isolated(
     spec: CaseSpec, out_dir: Path | None = None, *, return_log: bool = False
 ) -> CaseOutcome:
@@ -768,11 +782,7 @@ def run_isolated(
             proc.check_timeout()
             proc.wait(0.2)
     except BaseException:
-        proc.terminate(INTERRUPTED)
-        deadline = time.monotonic() + TERM_GRACE_S
-        while proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.02)
-        proc.kill()
+        stop_cases([proc])
         raise
     try:
         if return_log and outcome.mcap_path and Path(outcome.mcap_path).is_file():

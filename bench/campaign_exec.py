@@ -37,13 +37,12 @@ from typing import Any
 from bench.campaign import Case
 from bench.campaign_case import (
     ERROR,
-    INTERRUPTED,
     MCAP_NAME,
-    TERM_GRACE_S,
     CaseOutcome,
     CaseProcess,
     run_isolated,
     shared_bus,
+    stop_cases,
 )
 from bench.errors import BusError, ConfigError
 from bench.forking import signals_held
@@ -163,21 +162,7 @@ class LocalExecutor:
         finally:
             if running:
                 with signals_held():
-                    _stop_all([p for _, p in running.values()])
-
-
-def _stop_all(procs: list[CaseProcess]) -> None:
-    """SIGTERM every case child, wait for them (bounded), SIGKILL the rest, reap all."""
-    for p in procs:
-        p.terminate(INTERRUPTED)
-    deadline = time.monotonic() + TERM_GRACE_S
-    left = list(procs)
-    while left and time.monotonic() < deadline:
-        left = [p for p in left if p.poll() is None]
-        if left:
-            time.sleep(0.02)
-    for p in procs:
-        p.kill()
+                    stop_cases([p for _, p in running.values()])
 
 
 class DaskExecutor:
