@@ -12,9 +12,12 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bench.errors import ConfigError
-from bench.logread import RunLog, open_log
+
+if TYPE_CHECKING:  # the reader pulls in cantools, protobuf and pyarrow: not at start-up
+    from bench.logread import RunLog
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,6 +76,8 @@ def _warn(log: RunLog) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Replay frames or a law, print what happened."""
+    from bench.logread import open_log
+
     log = open_log(args.log)
     _warn(log)
     if args.bus is not None:

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 from bench.errors import ConfigError
-from bench.review import METHODS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,7 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--method",
-        choices=METHODS,
+        # bench.review.METHODS, spelt out: importing bench.review here would load pyarrow,
+        # cantools and protobuf at every drillbench start-up
+        choices=("columns", "mcap"),
         default="columns",
         help="columns: read in Python, send batched columns (default); mcap: Rerun's MCAP "
         "loader with lenses mapping the fields to the series",

@@ -107,3 +107,13 @@ def test_the_native_viewer_without_a_display_is_one_line(logs, monkeypatch, caps
     assert main(["review", str(logs["sim_mid"])]) == 2
     err = capsys.readouterr().err
     assert "--save" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_cli_offers_every_review_method():
+    # review_cmd spells the methods out (importing bench.review at start-up is slow)
+    from bench.cli import build_parser
+    from bench.review import METHODS
+
+    for method in METHODS:
+        args = build_parser().parse_args(["review", "x.mcap", "--method", method])
+        assert args.method == method
