@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.campaign import ERROR, FAIL, METRICS, PASS, XFAIL, XPASS, Campaign, Case, Verdict
-from bench.campaign_case import COMPLETED, MCAP_NAME, CaseOutcome, metric_value
+from bench.campaign_case import COMPLETED, CaseOutcome, metric_value
 from bench.errors import ConfigError
 from bench.output import write_json
 
@@ -129,12 +129,9 @@ def case_record(result: CaseResult, relative_to: Path | None = None) -> dict[str
 
 
 def write_case(out: Path, result: CaseResult) -> Path:
-    """Write ``cases/<id>/result.json`` (and the MCAP bytes a remote worker sent back)."""
+    """Write ``cases/<id>/result.json`` (the executor has already put the MCAP there)."""
     folder = case_dir(out, result.case)
     folder.mkdir(parents=True, exist_ok=True)
-    outcome = result.outcome
-    if outcome.mcap_bytes is not None:
-        (folder / MCAP_NAME).write_bytes(outcome.mcap_bytes)
     path = folder / RESULT_NAME
     tmp = path.with_suffix(".json.tmp")
     write_json(tmp, case_record(result))
