@@ -20,7 +20,6 @@ Not MCAP, or an MCAP file some other program wrote: :class:`~bench.errors.LogFor
 from __future__ import annotations
 
 import json
-import math
 import operator
 import tempfile
 from collections.abc import Mapping, Sequence
@@ -37,7 +36,6 @@ from bench.recording import LOG_FORMAT_VERSION, MCAP_FILE, TOPICS
 #: The 8 bytes every MCAP file starts with.
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 NS_PER_S = 1_000_000_000
-_RPM = 60.0 / (2.0 * math.pi)
 
 
 @dataclass(frozen=True)
@@ -406,20 +404,6 @@ class RunLog:
                 return sid
         return -1
 
-    def raw_messages(self, topic: str) -> tuple[np.ndarray, np.ndarray, list[bytes]]:
-        """(log_time_ns, publish_time_ns, payloads) of ``topic``, undecoded, file order."""
-        self._ensure_messages()
-        logs: list[int] = []
-        pubs: list[int] = []
-        data: list[bytes] = []
-        for c in self._by_id.values():
-            if c.topic == topic and c.id in self._raw:
-                raw = self._raw[c.id]
-                logs += raw.log
-                pubs += raw.pub
-                data += raw.data
-        return np.array(logs, np.int64), np.array(pubs, np.int64), data
-
     def decoded_frames(self) -> list[str]:
         """Names of the DBC frames with a decoded channel in the log."""
         prefix = TOPICS["decoded"]
@@ -665,8 +649,3 @@ def open_log(path: str | Path, *, lazy: bool = False) -> RunLog:
     if not (lazy and log._read_index()):
         log._read()
     return log
-
-
-def rpm(rad_s: np.ndarray) -> np.ndarray:
-    """rad/s to rev/min."""
-    return np.asarray(rad_s) * _RPM

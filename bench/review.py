@@ -24,7 +24,6 @@ Two ways to get there, measured side by side by ``drillbench perf review``:
 
 from __future__ import annotations
 
-import math
 import re
 import time
 from collections.abc import Sequence
@@ -37,10 +36,16 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.logread import RunLog, open_log
 from bench.recording import TOPICS
-from bench.rerun_sink import BUS_SERIES, PLANT_SERIES, _tensor_rows, profile_axis, time_indexes
+from bench.rerun_sink import (
+    _RPM,
+    BUS_SERIES,
+    PLANT_SERIES,
+    _tensor_rows,
+    profile_axis,
+    time_indexes,
+)
 
 METHODS = ("columns", "mcap")
-_RPM = 60.0 / (2.0 * math.pi)
 
 _INTERNAL_FIXED = ("sim_time_ns", "step", "compute_ns", "extra")
 
