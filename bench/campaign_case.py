@@ -545,9 +545,6 @@ def _run_hil(
 
 
 # --------------------------------------------------------------------------- isolation
-_PR_SET_PDEATHSIG = 1
-
-
 def _child(spec: CaseSpec, out_dir: Path | None, write_fd: int) -> int:
     """Body of a forked case child: run the case, send the pickled outcome, exit."""
     from bench.run_node import set_parent_death_signal

@@ -439,28 +439,3 @@ def final_table(campaign: Campaign, cases: Sequence[Case], results: Sequence[Cas
         if i == 0:
             lines.append("-" * len(lines[0]))
     return "\n".join(lines)
-
-
-def markdown_table(cases: Sequence[Case], results: Sequence[CaseResult]) -> str:
-    """The campaign's results as a markdown table (README figures)."""
-    by_id = {r.case.case_id: r for r in results}
-    metrics = _judged_metrics(cases)
-    lines = [
-        "| case | verdict | " + " | ".join(metrics) + " |",
-        "|---|---|" + "---|" * len(metrics),
-    ]
-    for case in cases:
-        r = by_id.get(case.case_id)
-        if r is None:
-            continue
-        judged = {c.metric for c in case.criteria}
-        bad = {ch.metric for ch in r.verdict.violated}
-        cells = []
-        for m in metrics:
-            if m not in judged or r.outcome.metrics is None:
-                cells.append("·")
-                continue
-            shown = _short(metric_value(r.metrics, m))
-            cells.append(f"**{shown}**" if m in bad else shown)
-        lines.append(f"| {case.name} | {r.verdict.verdict} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
