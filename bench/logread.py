@@ -40,9 +40,10 @@ NS_PER_S = 1_000_000_000
 
 @dataclass(frozen=True)
 class ChannelInfo:
-    """One MCAP channel: its topic, schema name, encodings and metadata."""
+    """One MCAP channel: its topic, schema (id and name), encodings and metadata."""
 
     id: int
+    schema_id: int
     topic: str
     schema_name: str
     schema_encoding: str
@@ -329,7 +330,13 @@ class RunLog:
             return  # the summary section repeats the channels
         name, encoding, _ = self._schemas.get(rec.schema_id, ("", "", b""))
         info = ChannelInfo(
-            rec.id, rec.topic, name, encoding, rec.message_encoding, dict(rec.metadata)
+            rec.id,
+            rec.schema_id,
+            rec.topic,
+            name,
+            encoding,
+            rec.message_encoding,
+            dict(rec.metadata),
         )
         self._by_id[rec.id] = info
         self.channels.setdefault(rec.topic, info)
@@ -385,7 +392,7 @@ class RunLog:
                 )
             cls = self._classes.get(cid)
             if cls is None:
-                schema = self._schemas.get(self._schema_id(cid))
+                schema = self._schemas.get(info.schema_id)
                 if schema is None:
                     raise LogFormatError(f"{self.path}: {topic} has no schema")
                 cls = self._classes[cid] = _message_class(schema[0], schema[2])
@@ -396,13 +403,6 @@ class RunLog:
         table = Table(topic, np.array(logs, np.int64), np.array(pubs, np.int64), columns)
         self._tables[topic] = table
         return table
-
-    def _schema_id(self, channel_id: int) -> int:
-        info = self._by_id[channel_id]
-        for sid, (name, _enc, _data) in self._schemas.items():
-            if name == info.schema_name:
-                return sid
-        return -1
 
     def decoded_frames(self) -> list[str]:
         """Names of the DBC frames with a decoded channel in the log."""
