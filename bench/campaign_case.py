@@ -221,9 +221,7 @@ def run_case(spec: CaseSpec, out_dir: Path | None) -> CaseOutcome:
             metrics, steps, frames, mcap = _run_virtual(spec, scenario, out_dir)
         else:
             metrics, steps, frames, mcap = _run_hil(spec, scenario, out_dir)
-    except CaseTerminatedError:
-        raise
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # CaseTerminatedError too (a BenchError: Exception would take it)
         raise
     except Exception as err:
         return CaseOutcome(
@@ -351,7 +349,7 @@ class _Rows:
             ),
         )  # fmt: skip
 
-    def result(self, scenario: Any, completed: bool) -> Any:
+    def result(self, scenario: Any) -> Any:
         from bench.simulate import RunResult
 
         n = self.done
@@ -370,7 +368,7 @@ class _Rows:
             stuck_fraction=p[6],
             compute_ns=self.compute_ns[:n],
             internals={name: v[:n] for name, v in self.internals.items()},
-            completed=completed and n == self.steps,
+            completed=n == self.steps,
         )
 
 
@@ -445,7 +443,6 @@ def _run_virtual(
     every = max(1, round(1.0 / (spec.profile_hz * period))) if spec.profile_hz > 0 else 0
     rows = _Rows(scenario, steps, recorder, every)
     buses: list[Any] = []
-    completed = False
     events = _LogEvents(rows)
     root = logging.getLogger()
     root.addHandler(events)
@@ -490,8 +487,7 @@ def _run_virtual(
             NodeLoop(ControllerRole(cport, timed_law, ctrl_cfg, on_controller)),
         ]
         run_in_process(loops)
-        completed = True
-        result = rows.result(scenario, completed)
+        result = rows.result(scenario)
         metrics = compute_metrics(result, scenario.reference)
         metrics["bus"] = {
             "bus": f"virtual:{channel}",
