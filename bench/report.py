@@ -212,9 +212,9 @@ def _campaign(
             run.status = str(entry.get("status") or "no log")
         if entry.get("metrics") and not run.metrics:
             run.metrics = dict(entry["metrics"])
-        for key, attr in (("latency_ms", "latency_ms"), ("torque_lsb_nm", "torque_lsb_nm")):
+        for key in ("latency_ms", "torque_lsb_nm"):  # ReportRun's attributes of that name
             if _known(point.get(key)):
-                setattr(run, attr, float(point[key]))
+                setattr(run, key, float(point[key]))
         run.case = point
         verdict = entry.get("verdict") or entry.get("status")  # not run: no verdict
         run.verdict = str(verdict) if verdict is not None else None
@@ -260,16 +260,17 @@ def _nominal(runs: Sequence[ReportRun]) -> list[ReportRun]:
     best: dict[tuple[str, str], ReportRun] = {}
     for r in runs:
         key = (r.scenario, r.controller)
-
-        def rank(x: ReportRun) -> tuple[float, float]:
-            return (
-                x.latency_ms if _known(x.latency_ms) else 0.0,
-                x.torque_lsb_nm if _known(x.torque_lsb_nm) else 0.0,
-            )
-
-        if key not in best or rank(r) < rank(best[key]):
+        if key not in best or _impairment(r) < _impairment(best[key]):
             best[key] = r
     return list(best.values())
+
+
+def _impairment(r: ReportRun) -> tuple[float, float]:
+    """(latency, quantisation) of a run's command path, unknown counted as none."""
+    return (
+        r.latency_ms if _known(r.latency_ms) else 0.0,
+        r.torque_lsb_nm if _known(r.torque_lsb_nm) else 0.0,
+    )
 
 
 def _slug(text: str) -> str:
@@ -464,19 +465,15 @@ def heatmap_figures(
             ys = _ordered({_axis_value(r, spec.y) for r in here})
             if len(xs) < 2 or len(ys) < 2:
                 continue
+            by_panel: dict[Any, list[ReportRun]] = {}
+            for r in here:
+                by_panel.setdefault(_axis_value(r, spec.panel), []).append(r)
             # the panels whose runs cover the grid (not a lone nominal run)
             panels = _ordered(
                 {
                     name
-                    for name in {_axis_value(r, spec.panel) for r in here}
-                    if len(
-                        {_axis_value(r, spec.x) for r in here if _axis_value(r, spec.panel) == name}
-                    )
-                    > 1
-                    and len(
-                        {_axis_value(r, spec.y) for r in here if _axis_value(r, spec.panel) == name}
-                    )
-                    > 1
+                    for name, group in by_panel.items()
+                    if all(len({_axis_value(r, a) for r in group}) > 1 for a in (spec.x, spec.y))
                 }
             )
             if not panels:
