@@ -43,23 +43,21 @@ def fork_with_pipe(target: Callable[[int], int]) -> tuple[int, int]:
     read_fd, write_fd = os.pipe()
     sys.stdout.flush()
     sys.stderr.flush()
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    try:
-        pid = os.fork()
-    except OSError:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-        os.close(read_fd)
-        os.close(write_fd)
-        raise
-    if pid == 0:  # the child: never returns
-        code = 70
+    with signals_held():  # the child never leaves the block: it stays blocked
         try:
+            pid = os.fork()
+        except OSError:
             os.close(read_fd)
-            code = target(write_fd)
-        except BaseException:
-            traceback.print_exc()
-        finally:
-            os._exit(code)
-    signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            os.close(write_fd)
+            raise
+        if pid == 0:  # the child: never returns
+            code = 70
+            try:
+                os.close(read_fd)
+                code = target(write_fd)
+            except BaseException:
+                traceback.print_exc()
+            finally:
+                os._exit(code)
     os.close(write_fd)
     return pid, read_fd
