@@ -609,6 +609,11 @@ def case_hash(spec_fields: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
+def _shown(value: Any) -> str:
+    """A matrix value as case names and folders show it (``20``, ``0.5``, ``[1, 2]``)."""
+    return _fmt(value) if isinstance(value, float) else str(_canonical(value))
+
+
 def _slug(params: Sequence[tuple[str, Any]]) -> str:
     parts = []
     for key, value in params:
@@ -617,8 +622,7 @@ def _slug(params: Sequence[tuple[str, Any]]) -> str:
         elif key == "controller":
             parts.append(str(value))
         else:
-            shown = _fmt(value) if isinstance(value, float) else str(_canonical(value))
-            parts.append(f"{key.split('.')[-1]}={shown}")
+            parts.append(f"{key.split('.')[-1]}={_shown(value)}")
     return _NAME_SAFE.sub("-", "_".join(parts))[:80].strip("-_")
 
 
@@ -626,9 +630,7 @@ def _case_name(params: Sequence[tuple[str, Any]], controller: str, dr: bool) -> 
     d = dict(params)
     head = f"{Path(str(d['scenario'])).stem}/{controller}" + (" + DR" if dr else "")
     rest = [
-        f"{k}={_fmt(v) if isinstance(v, float) else _canonical(v)}"
-        for k, v in params
-        if k not in CASE_KEYS and k != "disturbance_rejection"
+        f"{k}={_shown(v)}" for k, v in params if k not in CASE_KEYS and k != "disturbance_rejection"
     ]
     return " ".join([head, *rest])
 
@@ -660,7 +662,8 @@ def expand(campaign: Campaign) -> list[Case]:
                 criteria.update(override.criteria)
                 settings.update(override.settings)
         scenario_ref = _scenario_ref(str(point["scenario"]), base)
-        where = f"{campaign.label}: case {index} ({_slug(params)})"
+        slug = _slug(params)
+        where = f"{campaign.label}: case {index} ({slug})"
         try:
             if scenario_ref not in scenarios:
                 scenarios[scenario_ref] = load_scenario(scenario_ref)
@@ -681,7 +684,7 @@ def expand(campaign: Campaign) -> list[Case]:
             "profile_hz": defaults.profile_hz,
         }
         digest = case_hash(resolved)
-        case_id = f"{_slug(params)}-{digest[:8]}"
+        case_id = f"{slug}-{digest[:8]}"
         name = _case_name(params, controller, dr)
         if digest in seen:
             raise ConfigError(
