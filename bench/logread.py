@@ -404,6 +404,13 @@ class RunLog:
         self._tables[topic] = table
         return table
 
+    def schema_fields(self, schema_name: str) -> list[str]:
+        """The field names of the log's schema ``schema_name``, in order (empty without it)."""
+        for name, _encoding, data in self._schemas.values():
+            if name == schema_name:
+                return [f.name for f in _message_class(name, data).DESCRIPTOR.fields]
+        return []
+
     def decoded_frames(self) -> list[str]:
         """Names of the DBC frames with a decoded channel in the log."""
         prefix = TOPICS["decoded"]

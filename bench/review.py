@@ -238,26 +238,6 @@ def _tensor_selector(field_name: str, scale: float) -> Any:
     return Selector(f".{field_name}").pipe(apply)
 
 
-def _field_names(log_path: Path, schema_name: str) -> list[str]:
-    """The fields of one schema of the log (read from the summary, or front to back)."""
-    from mcap.reader import make_reader
-
-    from bench.logread import _message_class
-
-    with open(log_path, "rb") as fh:
-        try:
-            summary = make_reader(fh).get_summary()
-            schemas = list(summary.schemas.values()) if summary else []
-        except Exception:  # no summary (truncated): the slow way
-            schemas = []
-    for s in schemas:
-        if s.name == schema_name:
-            return [f.name for f in _message_class(s.name, s.data).DESCRIPTOR.fields]
-    log = open_log(log_path)
-    topic = next((t for t, c in log.channels.items() if c.schema_name == schema_name), None)
-    return list(log.table(topic).columns) if topic else []
-
-
 def mcap_lenses(ref: RunRef, internal_names: Sequence[str]) -> list:
     """The lenses that turn a log's decoded messages into the live entities."""
     import rerun as rr
@@ -307,15 +287,14 @@ def _upper(arr: Any) -> Any:
     return pc.utf8_upper(arr)
 
 
-def send_log_mcap(rec: Any, log_path: Path, ref: RunRef, *, recover: bool = True) -> None:
+def send_log_mcap(rec: Any, log: RunLog, ref: RunRef, *, recover: bool = True) -> None:
     """Send one log through Rerun's MCAP loader and lenses (method ``mcap``)."""
     import rerun as rr
     from rerun.chunk import McapReader
 
+    log_path = log.path
     internals = [
-        n
-        for n in _field_names(log_path, "drillbench.ControllerInternals")
-        if n not in _INTERNAL_FIXED
+        n for n in log.schema_fields("drillbench.ControllerInternals") if n not in _INTERNAL_FIXED
     ]
     topics = [TOPICS[k] for k in ("plant", "internals", "profile", "bus", "events")]
     reader = McapReader(
@@ -379,7 +358,7 @@ def convert(paths: Sequence[str | Path], rec: Any, *, method: str = "columns") -
         if method == "columns":
             send_log_columns(rec, log, ref)
         else:
-            send_log_mcap(rec, log.path, ref)
+            send_log_mcap(rec, log, ref)
     out.seconds = time.perf_counter() - t0
     return out
 
