@@ -26,6 +26,7 @@ from bench.campaign_results import (
     RESULT_NAME,
     CaseResult,
     case_dir,
+    counts,
     exit_code,
     final_table,
     junit_xml,
@@ -251,8 +252,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _tally(results: Sequence[CaseResult], total: int, wall: float, interrupted: bool) -> str:
-    from bench.campaign_results import counts
-
     c = counts(results, total)
     parts = [f"{c[k]} {k}" for k in ("pass", "xfail", "fail", "xpass", "error") if c[k]]
     if c["not_run"]:

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.campaign import Case, expand, load_campaign
+from bench.campaign import Case, evaluate, expand, load_campaign
 from bench.campaign_case import run_isolated
 from bench.campaign_exec import DaskExecutor, Job, LocalExecutor
 from bench.campaign_results import case_dir
@@ -47,8 +47,6 @@ def _comparable(metrics: dict[str, Any] | None) -> dict[str, Any]:
 
 
 def _run(executor: Any, cases: list[Case], root: Path) -> tuple[float, dict[str, Any]]:
-    from bench.campaign import evaluate
-
     out = Path(tempfile.mkdtemp(dir=root))
     done: dict[str, Any] = {}
     jobs = [Job(c, case_dir(out, c)) for c in cases]
