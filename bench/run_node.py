@@ -46,6 +46,7 @@ from typing import Any
 from bench.errors import BenchError, ConfigError
 from bench.side_channel import SideChannelWriter
 from drivers.impairments import LinkImpairments
+from drivers.runtime import NodeLoop, describe_loop
 
 NODES = ("plant", "controller")
 START_MODES = ("command", "peer", "now")
@@ -247,12 +248,9 @@ def _plant_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | None) -
                 writer.send(("plant", batch.take(), counters()))
     schedule = getattr(role, "schedule", None)
     summary = {
-        "node": "plant",
+        **describe_loop(loop),
         "steps": role.k,
         "commands_accepted": role.commands_accepted,
-        "frames_rx": port.frames_rx,
-        "frames_tx": port.frames_tx,
-        "faults": port.faults.as_dict(),
         "link": port.link.stats() if port.link is not None else {},
         **counters(),
     }
@@ -269,7 +267,6 @@ def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | No
     from bench.simulate import build_controller
     from controllers.node import control_law, needs_truth, open_controller_port
     from drivers.handshake import ControllerConfig, ControllerRole
-    from drivers.runtime import NodeLoop
 
     controller = build_controller(job.scenario)
     port = open_controller_port(
@@ -329,14 +326,11 @@ def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | No
             if batch.rows:
                 writer.send(("controller", names or (), batch.take()))
     return {
-        "node": "controller",
+        **describe_loop(loop),
         "steps": role.k if role.k is not None else 0,
         "commands_sent": role.commands_sent,
         "retries_answered": role.retries_answered,
         "missing_truth": role.missing_truth,
-        "frames_rx": port.frames_rx,
-        "frames_tx": port.frames_tx,
-        "faults": port.faults.as_dict(),
         "link": port.link.stats() if port.link is not None else {},
     }
 
