@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import ConfigError, LogFormatError
-from bench.logread import MCAP_FILE, RunLog, open_log
+from bench.logread import MCAP_FILE, RunLog, find_logs, open_log
 from bench.plots import plot_runs, pyplot, save_figure
 
 CAMPAIGN_SUMMARY = "summary.json"
@@ -234,8 +234,6 @@ def collect_runs(
 ) -> tuple[list[ReportRun], list[str], list[HeatmapSpec]]:
     """Every run named by ``paths`` (see the module docstring), the warnings met, and the
     heat maps the campaigns among them declare."""
-    from bench.logread import find_logs
-
     warnings: list[str] = []
     runs: list[ReportRun] = []
     specs: list[HeatmapSpec] = []
