@@ -586,13 +586,6 @@ def _yaml_value(value: Any) -> str:
     return json.dumps(_canonical(value))
 
 
-def _dr_tuning(scenario_name: str, controller: str) -> dict[str, Any]:
-    from bench.compare import DR_TUNING
-
-    table = DR_TUNING.get(scenario_name, {})
-    return {**table.get("*", {}), **table.get(controller, {})}
-
-
 def _scenario_ref(name: str, base: Path) -> str:
     """A scenario as the matrix names it: a built-in, or a path relative to the campaign."""
     candidate = Path(name)
@@ -725,6 +718,7 @@ def _overrides(
     plain: Any, controller: str, dr: bool, defaults: RunDefaults, settings: Mapping[str, Any]
 ) -> list[str]:
     """The ``--set`` list that resolves one case's scenario (order matters: later wins)."""
+    from bench.compare import dr_tuning
     from bench.run import link_overrides
 
     block: dict[str, Any] = {"name": controller}
@@ -732,7 +726,7 @@ def _overrides(
         block.update(plain.controller_params)  # the scenario's own parameters for its law
     if dr:
         block["disturbance_rejection"] = True
-        block.update(_dr_tuning(plain.name, controller))
+        block.update(dr_tuning(plain.name, controller))
     inner = ", ".join(f"{k}: {_yaml_value(v)}" for k, v in block.items())
     out = [f"controller={{{inner}}}"]
     if defaults.control_period_ms is not None:

@@ -34,6 +34,13 @@ DR_TUNING: Mapping[str, Mapping[str, Mapping[str, Any]]] = {
     },
 }
 
+
+def dr_tuning(scenario: str, controller: str) -> dict[str, Any]:
+    """The :data:`DR_TUNING` parameters of ``controller`` in ``scenario`` (empty: none)."""
+    table = DR_TUNING.get(scenario, {})
+    return {**table.get("*", {}), **table.get(controller, {})}
+
+
 #: Controllers compared by default (open_loop plays a torque table; it is no controller).
 EXCLUDED = ("open_loop",)
 
@@ -116,11 +123,7 @@ def make_cases(
             ]
         for ctrl in controller_names:
             for dr in settings:
-                extra: dict[str, Any] = {}
-                if dr and tuning:
-                    table = DR_TUNING.get(scenario.name, {})
-                    extra.update(table.get("*", {}))
-                    extra.update(table.get(ctrl, {}))
+                extra = dr_tuning(scenario.name, ctrl) if dr and tuning else {}
                 cases.append(Case(name, ctrl, dr, tuple(sorted(extra.items()))))
     return cases
 

@@ -12,15 +12,14 @@ from __future__ import annotations
 
 import pytest
 
-from bench.compare import DR_TUNING
+from bench.compare import dr_tuning
 from tests.controllers.helpers import closed_loop
 
 TRACKERS = ("ztorque_ff", "mid")
 
 
 def dr_params(scenario: str, name: str) -> tuple:
-    table = DR_TUNING.get(scenario, {})
-    extra = {"disturbance_rejection": True, **table.get("*", {}), **table.get(name, {})}
+    extra = {"disturbance_rejection": True, **dr_tuning(scenario, name)}
     return tuple(sorted(extra.items()))
 
 
