@@ -62,6 +62,27 @@ def _realtime(sim_s: float, folder: Path) -> dict[str, Any]:
     return outcome.metrics["realtime"]
 
 
+def _lockstep_row(
+    case: str, bus: str, sim_s: float, got: dict[str, Any], overhead_pct: float
+) -> dict[str, Any]:
+    """A table row of one :func:`_lockstep` result (no jitter: lockstep has no schedule)."""
+    nan = float("nan")
+    return {
+        "case": case,
+        "bus": bus,
+        "sim_s": sim_s,
+        "wall_s": got["wall_s"],
+        "realtime_factor": got["realtime_factor"],
+        "steps_per_s": got["steps"] / got["wall_s"],
+        "overhead_pct": overhead_pct,
+        "orchestrator_cpu_s": got["orchestrator_cpu_s"],
+        "jitter_p50_us": nan,
+        "jitter_p99_us": nan,
+        "jitter_max_us": nan,
+        "overruns": nan,
+    }
+
+
 def run(args: argparse.Namespace) -> list[dict]:
     """Rows: each lockstep case with its real-time factor and overhead, then realtime."""
     from drivers.remote_server import RemoteServerProcess
@@ -84,35 +105,14 @@ def run(args: argparse.Namespace) -> list[dict]:
         rt_s = 5.0 if quick else 20.0
         realtime = _realtime(rt_s, root / "realtime")
     nan = float("nan")
-    no_jitter = {"jitter_p50_us": nan, "jitter_p99_us": nan, "jitter_max_us": nan, "overruns": nan}
     base = best["off"]["wall_s"]
     for case in CASES:
         b = best[case]
-        rows.append(
-            {
-                "case": f"lockstep, recording {case}" if case == "off" else f"lockstep, {case}",
-                "bus": "remote (relay)",
-                "sim_s": sim_s,
-                "wall_s": b["wall_s"],
-                "realtime_factor": b["realtime_factor"],
-                "steps_per_s": b["steps"] / b["wall_s"],
-                "overhead_pct": 100.0 * (b["wall_s"] / base - 1.0),
-                "orchestrator_cpu_s": b["orchestrator_cpu_s"],
-                **no_jitter,
-            }
-        )
+        name = f"lockstep, recording {case}" if case == "off" else f"lockstep, {case}"
+        overhead = 100.0 * (b["wall_s"] / base - 1.0)
+        rows.append(_lockstep_row(name, "remote (relay)", sim_s, b, overhead))
     rows.append(
-        {
-            "case": "lockstep, MCAP",
-            "bus": "remote (python-can-remote server)",
-            "sim_s": sim_s,
-            "wall_s": legacy["wall_s"],
-            "realtime_factor": legacy["realtime_factor"],
-            "steps_per_s": legacy["steps"] / legacy["wall_s"],
-            "overhead_pct": nan,
-            "orchestrator_cpu_s": legacy["orchestrator_cpu_s"],
-            **no_jitter,
-        }
+        _lockstep_row("lockstep, MCAP", "remote (python-can-remote server)", sim_s, legacy, nan)
     )
     rows.append(
         {
