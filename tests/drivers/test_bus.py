@@ -6,7 +6,6 @@ import ipaddress
 import os
 import socket
 import time
-from pathlib import Path
 
 import can
 import pytest
@@ -15,6 +14,7 @@ from bench.errors import BusError, ConfigError, UnknownNameError
 from drivers import bus as bus_mod
 from drivers.bus import VCAN_SETUP, BusSession, BusSpec, choose_auto, open_bus, socketcan_status
 from drivers.remote_server import RemoteServerProcess, RemoteServerThread, check_loopback
+from tests.recording.helpers import listening_sockets
 
 
 @pytest.mark.parametrize(
@@ -123,40 +123,9 @@ def test_remote_server_refuses_non_loopback_hosts():
     assert check_loopback("127.0.0.1") == "127.0.0.1"
 
 
-def _listening(pid: int) -> list[tuple[str, int]]:
-    """(address, port) of every TCP socket process ``pid`` listens on."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    found = []
-    for table, width in (("tcp", 8), ("tcp6", 32)):
-        path = Path(f"/proc/{pid}/net/{table}")
-        if not path.exists():
-            continue
-        for line in path.read_text().splitlines()[1:]:
-            fields = line.split()
-            local, state, inode = fields[1], fields[3], fields[9]
-            if state != "0A" or inode not in inodes:  # 0A: LISTEN
-                continue
-            hex_ip, hex_port = local.split(":")
-            raw = bytes.fromhex(hex_ip)
-            if width == 8:
-                ip = str(ipaddress.IPv4Address(raw[::-1]))
-            else:  # four little-endian 32-bit words
-                words = b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4))
-                ip = str(ipaddress.IPv6Address(words))
-            found.append((ip, int(hex_port, 16)))
-    return found
-
-
 def test_remote_server_process_listens_on_loopback_only():
     with RemoteServerProcess() as server:
-        sockets = _listening(server.pid)
+        sockets = listening_sockets(server.pid)
         assert sockets, "the server listens on nothing?"
         assert (server.host, server.port) in sockets
         for ip, _ in sockets:
@@ -164,9 +133,9 @@ def test_remote_server_process_listens_on_loopback_only():
 
 
 def test_remote_server_thread_listens_on_loopback_only():
-    before = set(_listening(os.getpid()))
+    before = set(listening_sockets(os.getpid()))
     with RemoteServerThread() as server:
-        new = set(_listening(os.getpid())) - before
+        new = set(listening_sockets(os.getpid())) - before
         assert new == {("127.0.0.1", server.port)}
 
 
