@@ -46,7 +46,7 @@ from typing import Any
 from bench.errors import BenchError, ConfigError
 from bench.side_channel import SideChannelWriter
 from drivers.impairments import LinkImpairments
-from drivers.runtime import NodeLoop, describe_loop
+from drivers.runtime import describe_loop
 
 NODES = ("plant", "controller")
 START_MODES = ("command", "peer", "now")
@@ -265,8 +265,7 @@ def _plant_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | None) -
 
 def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | None) -> Any:
     from bench.simulate import build_controller
-    from controllers.node import control_law, needs_truth, open_controller_port
-    from drivers.handshake import ControllerConfig, ControllerRole
+    from controllers.node import control_law, controller_node, open_controller_port
 
     controller = build_controller(job.scenario)
     port = open_controller_port(
@@ -308,16 +307,14 @@ def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | No
         if batch.add(row):
             writer.send(("controller", names, batch.take()))
 
-    config = ControllerConfig(
-        period_s=controller.context.period_s,
+    loop = controller_node(
+        port,
+        controller,
         clock=job.clock,
-        needs_truth=needs_truth(controller),
         handshake_timeout_s=job.handshake_timeout_s,
-    )
-    # As controllers.node.controller_node, with the law timed (its compute time per step).
-    loop = NodeLoop(
-        ControllerRole(port, timed_law, config, on_step),
+        on_step=on_step,
         supervisor_timeout_s=job.supervisor_timeout_s,
+        law=timed_law,
     )
     with port:
         try:

@@ -58,8 +58,13 @@ def controller_node(
     on_step: Callable[[MeasurementFrame, float], None] | None = None,
     heartbeat_s: float = 0.1,
     supervisor_timeout_s: float | None = None,
+    law: Callable[[MeasurementFrame], float] | None = None,
 ) -> NodeLoop:
-    """The node loop of ``controller`` (its period is its context's)."""
+    """The node loop of ``controller`` (its period is its context's).
+
+    ``law``: what maps a measurement frame to a torque; default
+    :func:`control_law` of ``controller`` (pass a wrapper of it, e.g. to time it).
+    """
     config = ControllerConfig(
         period_s=controller.context.period_s,
         clock=clock,
@@ -67,7 +72,7 @@ def controller_node(
         handshake_timeout_s=handshake_timeout_s,
     )
     return NodeLoop(
-        ControllerRole(port, control_law(controller), config, on_step),
+        ControllerRole(port, law or control_law(controller), config, on_step),
         heartbeat_s=heartbeat_s,
         supervisor_timeout_s=supervisor_timeout_s,
     )
