@@ -745,6 +745,17 @@ def stop_cases(procs: list[CaseProcess]) -> None:
         p.kill()
 
 
+def _scratch_root() -> str | None:
+    """A dask worker's own scratch folder (dask removes it with the worker, also when a
+    cancelled task's thread dies with it); ``None``: the system's temporary folder."""
+    try:
+        from distributed import get_worker
+
+        return get_worker().local_directory
+    except (ImportError, ValueError):
+        return None
+
+
 def run_isolated(
     spec: CaseSpec, out_dir: Path | None = None, *, return_log: bool = False
 ) -> CaseOutcome:
@@ -764,23 +775,26 @@ def run_isolated(
 
     tmp = None
     if out_dir is None and spec.record:
-        tmp = Path(tempfile.mkdtemp(prefix=f"drillbench-case-{spec.case_id[:40]}-"))
+        tmp = Path(
+            tempfile.mkdtemp(prefix=f"drillbench-case-{spec.case_id[:40]}-", dir=_scratch_root())
+        )
         out_dir = tmp
-    proc = CaseProcess(spec, out_dir).start()
     try:
-        while True:
-            outcome = proc.poll()
-            if outcome is not None:
-                break
-            proc.check_timeout()
-            proc.wait(0.2)
-    except BaseException:
-        stop_cases([proc])
-        raise
-    try:
+        proc = CaseProcess(spec, out_dir).start()
+        try:
+            while True:
+                outcome = proc.poll()
+                if outcome is not None:
+                    break
+                proc.check_timeout()
+                proc.wait(0.2)
+        except BaseException:
+            stop_cases([proc])
+            raise
         if return_log and outcome.mcap_path and Path(outcome.mcap_path).is_file():
             outcome = replace(outcome, mcap_bytes=Path(outcome.mcap_path).read_bytes())
     finally:
+        # also on a cancelled or timed-out task: the folder is ours alone
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     return outcome

@@ -47,7 +47,14 @@ def test_ctrl_c_stops_the_workers_and_writes_what_finished(tmp_path, executor):
         matrix={"scenario": ["paper-a"], "controller": ["ztorque", "stiff_pi", "softtorque"]},
     )
     out = tmp_path / "out"
-    env = {**os.environ, FAULT_ENV: "*ztorque*:hang", "PYTHONUNBUFFERED": "1"}
+    scratch = tmp_path / "tmp"  # the campaign's and its workers' temporary folders
+    scratch.mkdir()
+    env = {
+        **os.environ,
+        FAULT_ENV: "*ztorque*:hang",
+        "PYTHONUNBUFFERED": "1",
+        "TMPDIR": str(scratch),
+    }
     proc = subprocess.Popen(
         [sys.executable, "-m", "bench", "campaign", str(path), "--out", str(out),
          "--workers", "2", "--executor", executor],
@@ -84,3 +91,5 @@ def test_ctrl_c_stops_the_workers_and_writes_what_finished(tmp_path, executor):
     assert not list(out.glob("cases/*ztorque*/result.json"))
     assert (out / "junit.xml").is_file()
     assert b"interrupted" in stdout
+    leftovers = [p.name for p in scratch.rglob("drillbench-case-*")]
+    assert not leftovers, f"case folders left behind: {leftovers}"
