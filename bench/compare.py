@@ -26,10 +26,11 @@ from bench.simulate import RunResult, simulate
 DR_TUNING: Mapping[str, Mapping[str, Mapping[str, Any]]] = {
     "paper-c": {
         # wind up at the planned speed (the 30 kN·m break torque alone races the top drive
-        # to ~200 rpm before the BHA lets go), low-pass MID's feedback, softer ZTorque
-        # that predicts the release's 1-8 Hz waves to absorb them (controllers/ztorque.py)
+        # to ~200 rpm before the BHA lets go), low-pass MID's feedback, and predict the
+        # release's 1-8 Hz waves to absorb them at the top: a softer ZTorque
+        # (controllers/ztorque.py), MID's drive made absorbing in 0.7-6 Hz (controllers/mid.py)
         "*": {"break_mode": "speed"},
-        "mid": {"feedback_lowpass_hz": 0.5},
+        "mid": {"feedback_lowpass_hz": 0.5, "wave_absorption": True},
         "ztorque_ff": {"impedance_gain": 0.3, "wave_prediction": True},
     },
 }

@@ -1,6 +1,6 @@
 """Controller benchmark: compute time per control step, median and p99 (µs), for every
-registered controller in state feedback and, where the law offers them, output feedback
-and ZTorque's wave prediction.
+registered controller in state feedback and, where the law offers them, output feedback,
+ZTorque's wave prediction and MID's wave absorption.
 
 Each controller runs its closed loop once on scenario B with the disturbance rejection
 (all modes visited); its measurements are then replayed into fresh instances a few
@@ -77,6 +77,8 @@ def run(args: argparse.Namespace) -> list[dict]:
             variants.append(("output", {"output_feedback": True}))
         if "wave_prediction" in fields:
             variants.append(("prediction", {"wave_prediction": True}))
+        if "wave_absorption" in fields:
+            variants.append(("absorption", {"wave_absorption": True}))
         for feedback, extra in variants:
             params = {"disturbance_rejection": True, **extra}
             row = {"controller": name, "feedback": feedback}

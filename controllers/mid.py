@@ -23,6 +23,21 @@ frame (state feedback, ``needs`` TRUTH) or, with ``output_feedback``, the observ
 scenario C, where the release surge drives the derivative terms into the torque limit.
 The law has no integral action, so a wrong d̂ leaves a speed offset ``Δd/α0``: in state
 feedback d̂ defaults to the truth frame's (see :attr:`MID.default_source`).
+
+Wave absorption (an extension; off by default).  With its feedback low-passed, MID leaves
+the top drive a bare 2900 kg·m² inertia above ~1 Hz, which reflects the 1-8 Hz waves
+that scenario C's release leaves ringing (README, "C").  ``wave_absorption: true`` adds
+:class:`WaveAbsorber`: the drive follows ``ω_v + k/(1+k)·B``, ω_v the speed the bare
+inertia would have under MID's torque (``I_TD·ω̇_v = u_MID − τ_TD``, so below the band
+the plant is the one MID's roots were placed for) and B the upgoing wave β(t, 0)
+predicted L periods ahead behind a band — the high-pass at ``absorption_highpass_hz`` of
+ZTorque's 4th-order Butterworth at ``prediction_band_hz``
+(:class:`~controllers.wave_predictor.PredictedWave`, same lead and schedule).  In the
+band the drive launches ``α = 2ω − β = 2ω_v − (1−k)/(1+k)·β``: the upgoing wave is
+reflected with ``−(1−k)/(1+k)``, as by ZTorque.  The realisation is ZTorque's speed loop
+on the measured ω_TD (inertia feedforward ``I_TD·k/(1+k)·Ḃ`` plus a PI at
+``absorption_bandwidth_rad_s``): the same torque fed forward open-loop
+(``k/(1+k)·(I_TD·Ḃ + ζ·B)``) was unstable in C within seconds.
 """
 
 from __future__ import annotations
@@ -33,10 +48,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.errors import ConfigError
-from controllers.base import SURFACE, ControlContext, Controller, ControllerParams, Measurement
+from controllers.base import (
+    SURFACE,
+    ControlContext,
+    Controller,
+    ControllerParams,
+    Measurement,
+    Mode,
+)
 from controllers.downhole import downhole_source
 from controllers.mid_design import MIDGains, design_mid
 from controllers.transfer import ShiftedSum, StringTransfer
+from controllers.wave_predictor import PredictedWave
 
 
 @dataclass(frozen=True)
@@ -65,6 +88,17 @@ class MIDParams(ControllerParams):
     design : str
         ``"auto"``, ``"quadruple"`` or ``"constrained"``
         (:func:`controllers.mid_design.design_mid`).
+    wave_absorption : bool
+        Make the top drive absorb the predicted upgoing wave in a band (module docstring).
+    absorption_gain : float
+        k of the absorption: the band's waves are reflected with ``−(1−k)/(1+k)``.
+    absorption_highpass_hz : float
+        Lower edge of the absorption band (first-order high-pass), Hz: above the
+        low-passed feedback, so MID keeps the plant it was designed for below it.
+    prediction_band_hz : float
+        Upper edge: corner of the 4th-order Butterworth behind the prediction, Hz.
+    absorption_bandwidth_rad_s : float
+        Bandwidth of the speed loop that realises the absorption, rad/s.
     """
 
     output_feedback: bool = False
@@ -78,9 +112,28 @@ class MIDParams(ControllerParams):
     observer_cutoff_hz: float = 5.0
     noise_rad_s: float = 0.0
     design: str = "auto"
+    wave_absorption: bool = False
+    absorption_gain: float = 0.3
+    absorption_highpass_hz: float = 0.7
+    prediction_band_hz: float = 6.0
+    absorption_bandwidth_rad_s: float = 50.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        for name in (
+            "absorption_gain",
+            "absorption_highpass_hz",
+            "prediction_band_hz",
+            "absorption_bandwidth_rad_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be > 0, got {value!r}")
+        if not self.absorption_highpass_hz < self.prediction_band_hz:
+            raise ConfigError(
+                f"absorption_highpass_hz={self.absorption_highpass_hz!r} must be below "
+                f"prediction_band_hz={self.prediction_band_hz!r}"
+            )
         if self.design not in ("auto", "quadruple", "constrained"):
             raise ConfigError(f"design={self.design!r}; valid: auto, quadruple, constrained")
         if not (math.isfinite(self.noise_rad_s) and self.noise_rad_s >= 0):
@@ -99,6 +152,75 @@ def centred_fit_weights(offsets_s: np.ndarray, degree: int = 3) -> np.ndarray:
     vander = np.vander(offsets_s, degree + 1, increasing=True)
     pinv = np.linalg.pinv(vander)
     return np.array([pinv[0], pinv[1], 2.0 * pinv[2]])
+
+
+class WaveAbsorber:
+    """The top drive's extra torque that absorbs the predicted upgoing wave in a band.
+
+    Parameters
+    ----------
+    context : ControlContext
+        The law's string, control period and torque limit.
+    params : MIDParams
+        ``absorption_*`` and ``prediction_band_hz``.
+    switching : bool
+        The law runs the switching-mode disturbance rejection (see
+        :class:`~controllers.wave_predictor.PredictedWave`).
+    """
+
+    def __init__(self, context: ControlContext, params: MIDParams, *, switching: bool) -> None:
+        self.wave = PredictedWave(
+            context, params.prediction_band_hz, switching=switching, option="wave_absorption"
+        )
+        period = context.period_s
+        self._period_s = period
+        self._inertia = context.string.top_drive_inertia_kgm2
+        self._limit_nm = context.torque_limit_nm
+        self._ratio = params.absorption_gain / (1.0 + params.absorption_gain)
+        self._hp_rad_s = 2 * math.pi * params.absorption_highpass_hz
+        self._hp_gain = 1.0 - math.exp(-self._hp_rad_s * period)
+        bandwidth = params.absorption_bandwidth_rad_s
+        self._kp_nms = self._inertia * bandwidth
+        self._ki_nm = self._inertia * bandwidth**2 / 10  # as ZTorque's speed loop
+        # explicit state
+        self._lp_rad_s = 0.0  # low-passed band output (the high-pass is x − LP(x)), rad/s
+        self._omega_v_rad_s = 0.0  # the bare inertia's speed under the law's torque, rad/s
+        self._integral_rad = 0.0  # ∫(target − ω_TD) dt, rad
+
+    def step(
+        self, meas: Measurement, t_s: float, law_nm: float, planned_beta_rad_s: float, holding: bool
+    ) -> float:
+        """The torque to add to ``law_nm`` (the law's command, d̂ included), N·m.
+
+        ``planned_beta_rad_s`` is the upgoing wave the feedforward's plan expects at the
+        top L periods ahead: the waves it launches on purpose are not absorbed.
+        """
+        wave = self.wave
+        beta = wave.push(meas)
+        weight = wave.weight(t_s, holding)
+        y, y_rate = wave.band.step(beta + wave.increment(weight) - planned_beta_rad_s)
+        band = y - self._lp_rad_s
+        band_rate = y_rate - self._hp_rad_s * band
+        self._lp_rad_s += self._hp_gain * (y - self._lp_rad_s)
+        if weight == 0.0:
+            self._omega_v_rad_s = meas.omega_td_rad_s
+            self._integral_rad = 0.0
+            torque = 0.0
+        else:
+            shift = self._ratio * weight
+            error = self._omega_v_rad_s + shift * band - meas.omega_td_rad_s
+            # no anti-windup on purpose: after the motor saturates (25 % of 30-40 s in C)
+            # the integral is what brings the drive back onto ω_v, the trajectory MID's
+            # design assumes (C: 3.15 rpm; 3.54 with ZTorque's conditional integration)
+            self._integral_rad += error * self._period_s
+            torque = (
+                self._inertia * shift * band_rate
+                + self._kp_nms * error
+                + self._ki_nm * self._integral_rad
+            )
+        applied = min(max(law_nm, -self._limit_nm), self._limit_nm)
+        self._omega_v_rad_s += self._period_s * (applied - meas.tau_td_nm) / self._inertia
+        return torque
 
 
 class MID(Controller):
@@ -154,6 +276,12 @@ class MID(Controller):
         f_lp = params.feedback_lowpass_hz
         self._lp_gain = 1.0 - math.exp(-2 * math.pi * f_lp * period) if f_lp > 0 else 1.0
         self._feedback_lp_nm = 0.0
+        self._absorber: WaveAbsorber | None = None
+        if params.wave_absorption:
+            self._absorber = WaveAbsorber(context, params, switching=self.mode is not Mode.OFF)
+            self._absorber_lead_s = self._absorber.wave.lead_steps * period
+            self._top_plan = ShiftedSum((transfer.omega_td, transfer.tau_td))
+            self._zeta = string.sections[0].impedance_nms
 
     @property
     def requires(self) -> frozenset[str]:
@@ -167,7 +295,13 @@ class MID(Controller):
     @property
     def preview_s(self) -> float:
         """The feedforward looks this far into the reference's future, s."""
-        return self._plan.max_advance_s if self.params.feedforward else 0.0
+        if not self.params.feedforward:
+            return 0.0
+        if self._absorber is not None:
+            return max(
+                self._plan.max_advance_s, self._top_plan.max_advance_s + self._absorber_lead_s
+            )
+        return self._plan.max_advance_s
 
     @property
     def default_source(self) -> str:  # type: ignore[override]
@@ -175,6 +309,10 @@ class MID(Controller):
         must be exact: the model's T&D torque is 1.6 % off the emulated plant's, which
         leaves a 6 rpm offset in B); the model's estimate in output feedback."""
         return "model" if self.params.output_feedback else "truth"
+
+    def _enter_cancel(self, t_s: float) -> None:
+        if self._absorber is not None:
+            self._absorber.wave.released(t_s)
 
     def _downhole_speed_rad_s(self, meas: Measurement) -> float:
         return self._last_omega_dh if self.params.output_feedback else meas.omega_dh_rad_s
@@ -204,9 +342,20 @@ class MID(Controller):
             feedforward = torque + 0.5 * period * rate
         else:
             feedforward = 0.0
+        law = feedforward + feedback
         self._record(
             feedforward_nm=feedforward,
             feedback_nm=feedback,
             error_delayed_rad_s=float(self._weights[0] @ samples),
         )
-        return feedforward + feedback
+        if self._absorber is not None:
+            # what the bare drive would get: the base class adds d̂ to the law in mode 2
+            commanded = law + (0.0 if self.holding else self.disturbance_estimate_nm)
+            planned_beta = 0.0
+            if self.params.feedforward:
+                omega, tau = self._top_plan(ref, t_s + self._absorber_lead_s)
+                planned_beta = omega - tau / self._zeta
+            absorption = self._absorber.step(meas, t_s, commanded, planned_beta, self.holding)
+            self._record(absorption_nm=absorption)
+            law += absorption
+        return law

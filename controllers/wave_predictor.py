@@ -42,7 +42,15 @@ import math
 import numpy as np
 
 from bench.errors import ConfigError
-from controllers.observer import CharacteristicModel
+from controllers.base import ControlContext, Measurement
+from controllers.observer import ButterworthLowPass, CharacteristicModel
+
+#: Order of the Butterworth band behind the wave prediction.
+PREDICTION_BAND_ORDER = 4
+#: Time over which a law blends the predicted band in, s.
+PREDICTION_BLEND_S = 1.0
+#: With disturbance rejection the prediction starts this many t_tot after the release.
+PREDICTION_START_T_TOT = 3.0
 
 
 class TopWavePredictor:
@@ -110,6 +118,85 @@ class TopWavePredictor:
         start = (self._newest + 1) % self.window
         recent = self._buf[:, start : start + self.window]
         return float(np.vdot(self.weights, recent))
+
+
+class PredictedWave:
+    """The upgoing wave at the top, predicted behind a steep band, and when a law may use it.
+
+    Shared by ZTorque's ``wave_prediction`` and MID's ``wave_absorption``: a
+    :class:`TopWavePredictor` with lead ``L = 1/2 + D/h`` (D the DC group delay of the
+    4th-order Butterworth band at ``band_hz``; the hold's half period and the band's lag
+    are paid for with the lead), the band itself, and the schedule: with disturbance
+    rejection (``switching``) the prediction starts :data:`PREDICTION_START_T_TOT`·t_tot
+    after the release (after t_tot the release has reached the top; the ~2·t_tot of
+    history read then postdates it) and is blended in over :data:`PREDICTION_BLEND_S`;
+    without it only a frictionless string is allowed, and the prediction is used at once.
+
+    Parameters
+    ----------
+    context : ControlContext
+        The law's string and control period.
+    band_hz : float
+        Corner of the band, Hz.
+    switching : bool
+        The law runs the switching-mode disturbance rejection.
+    option : str
+        The law's parameter that asked for it (named in the errors).
+
+    Raises
+    ------
+    ConfigError
+        A band whose lead does not fit the collar's round trip, or friction without the
+        switching mode.
+    """
+
+    def __init__(
+        self, context: ControlContext, band_hz: float, *, switching: bool, option: str
+    ) -> None:
+        period = context.period_s
+        self.band = ButterworthLowPass(PREDICTION_BAND_ORDER, band_hz, period)
+        #: L, in control periods.
+        self.lead_steps = 0.5 + self.band.group_delay_s / period
+        try:
+            self.predictor = TopWavePredictor(
+                CharacteristicModel.of(context.string, period), self.lead_steps
+            )
+        except ConfigError as err:
+            raise ConfigError(
+                f"prediction_band_hz={band_hz!r}: {err}; "
+                "a higher corner lags less and needs less lead"
+            ) from err
+        self._zeta = context.string.sections[0].impedance_nms
+        self._t_tot_s = context.string.total_transport_time_s
+        self.from_s = math.inf  # when the blend begins, s
+        if not switching:
+            if context.string.friction is not None:
+                raise ConfigError(
+                    f"{option} on a string with side friction needs "
+                    "disturbance_rejection: true (the model holds while the whole string "
+                    "slides, and only the switching mode says when the release is over)"
+                )
+            self.from_s = 0.0  # no release to wait for: a frictionless string
+
+    def released(self, t_s: float) -> None:
+        """The switching mode cancels from ``t_s`` on: schedule the prediction's start."""
+        self.from_s = t_s + PREDICTION_START_T_TOT * self._t_tot_s
+
+    def push(self, meas: Measurement) -> float:
+        """Record this period's invariants at the top; return β(t, 0) = ω_TD − τ_TD/ζ, rad/s."""
+        beta = meas.omega_td_rad_s - meas.tau_td_nm / self._zeta
+        self.predictor.push(2.0 * meas.omega_td_rad_s - beta, beta)
+        return beta
+
+    def weight(self, t_s: float, holding: bool) -> float:
+        """0 → 1: the share of the prediction a law uses now (0 during a release hold)."""
+        if holding or not self.predictor.ready:
+            return 0.0
+        return min(max((t_s - self.from_s) / PREDICTION_BLEND_S, 0.0), 1.0)
+
+    def increment(self, weight: float) -> float:
+        """``β(k + L) − β(k)``, rad/s (0, uncomputed, while ``weight`` is 0)."""
+        return self.predictor.increment() if weight > 0 else 0.0
 
 
 def _symbolic_increment(model: CharacteristicModel, lead: float, n: int) -> np.ndarray:

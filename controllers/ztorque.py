@@ -85,16 +85,8 @@ from dataclasses import dataclass
 
 from bench.errors import ConfigError
 from controllers.base import ControlContext, Controller, ControllerParams, Measurement, Mode
-from controllers.observer import ButterworthLowPass, CharacteristicModel
 from controllers.transfer import ShiftedSum, StringTransfer, first_torsional_frequency_rad_s
-from controllers.wave_predictor import TopWavePredictor
-
-#: Order of the Butterworth band behind the wave prediction.
-PREDICTION_BAND_ORDER = 4
-#: Time over which the predicted band takes over from the first-order one, s.
-PREDICTION_BLEND_S = 1.0
-#: With disturbance rejection the prediction starts this many t_tot after the release.
-PREDICTION_START_T_TOT = 3.0
+from controllers.wave_predictor import PredictedWave
 
 
 @dataclass(frozen=True)
@@ -212,43 +204,19 @@ class ZTorque(Controller):
             self._band_s = 0.0
             self._band_gain = 1.0
         self._dbeta_band = 0.0  # band-limited β deviation, rad/s
-        self._predictor: TopWavePredictor | None = None
-        self._steep_band: ButterworthLowPass | None = None
-        self._prediction_from_s = math.inf
+        self._wave: PredictedWave | None = None
         if params.wave_prediction:
-            self._init_prediction(params, context)
+            self._wave = PredictedWave(
+                context,
+                params.prediction_band_hz,
+                switching=self.mode is not Mode.OFF,
+                option="wave_prediction",
+            )
+            self.prediction_lead_steps = self._wave.lead_steps
         # explicit state
         self._lp_nm = 0.0  # low-passed torque deviation, N·m
         self._dbeta_prev: float | None = None  # previous deviation β_e − ω_sp, rad/s
         self._integral_rad = 0.0  # ∫(ω* − ω_TD) dt, rad
-
-    def _init_prediction(self, params: ZTorqueParams, context: ControlContext) -> None:
-        period = context.period_s
-        band = ButterworthLowPass(PREDICTION_BAND_ORDER, params.prediction_band_hz, period)
-        lead = 0.5 + band.group_delay_s / period
-        try:
-            self._predictor = TopWavePredictor(CharacteristicModel.of(context.string, period), lead)
-        except ConfigError as err:
-            raise ConfigError(
-                f"prediction_band_hz={params.prediction_band_hz!r}: {err}; "
-                "a higher corner lags less and needs less lead"
-            ) from err
-        self._steep_band = band
-        self.prediction_lead_steps = lead
-        if self.mode is Mode.OFF:
-            if context.string.friction is not None:
-                raise ConfigError(
-                    "wave_prediction on a string with side friction needs "
-                    "disturbance_rejection: true (the model holds while the whole string "
-                    "slides, and only the switching mode says when the release is over)"
-                )
-            self._prediction_from_s = 0.0  # no release to wait for: a frictionless string
-
-    def _prediction_weight(self, t_s: float) -> float:
-        """0 → 1: the share of the predicted band in the realised one."""
-        if self._predictor is None or not self._predictor.ready or self.holding:
-            return 0.0
-        return min(max((t_s - self._prediction_from_s) / PREDICTION_BLEND_S, 0.0), 1.0)
 
     def _plan(self, t_s: float) -> Plan:
         """Plain ZTorque: the reference itself as set-point, TD inertia feedforward only."""
@@ -268,10 +236,8 @@ class ZTorque(Controller):
     def _enter_cancel(self, t_s: float) -> None:
         self._integral_rad = 0.0
         self._lp_nm = 0.0
-        if self._predictor is not None:
-            self._prediction_from_s = (
-                t_s + PREDICTION_START_T_TOT * self.context.string.total_transport_time_s
-            )
+        if self._wave is not None:
+            self._wave.released(t_s)
 
     def _step(self, meas: Measurement, t_s: float) -> float:
         p = self.params
@@ -291,7 +257,7 @@ class ZTorque(Controller):
             band = dbeta
             dbeta_rate = 0.0 if self._dbeta_prev is None else (dbeta - self._dbeta_prev) / dt
         self._dbeta_prev = dbeta
-        if self._predictor is not None:
+        if self._wave is not None:
             band, dbeta_rate = self._predicted_band(meas, dbeta, band, dbeta_rate, t_s)
         target = plan.omega_rad_s + ratio * band
         error = target - meas.omega_td_rad_s
@@ -319,11 +285,11 @@ class ZTorque(Controller):
         self, meas: Measurement, dbeta: float, band: float, rate: float, t_s: float
     ) -> tuple[float, float]:
         """The band (and its rate) blended towards the steep band of the predicted β."""
-        beta = meas.omega_td_rad_s - meas.tau_td_nm / self._zeta
-        self._predictor.push(2.0 * meas.omega_td_rad_s - beta, beta)
-        weight = self._prediction_weight(t_s)
-        increment = self._predictor.increment() if weight > 0 else 0.0
-        steep, steep_rate = self._steep_band.step(dbeta + increment)
+        wave = self._wave
+        wave.push(meas)
+        weight = wave.weight(t_s, self.holding)
+        increment = wave.increment(weight)
+        steep, steep_rate = wave.band.step(dbeta + increment)
         self._record(wave_increment_rad_s=increment, prediction_weight=weight)
         return band + weight * (steep - band), rate + weight * (steep_rate - rate)
 

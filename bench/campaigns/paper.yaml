@@ -52,8 +52,3 @@ expect_fail:
   - {controller: stiff_pi, reason: "industry baseline: set-point overshoot in A, stick-slip / residual oscillation with friction (paper II-F)"}
   - {controller: softtorque, reason: "industry baseline: set-point overshoot in A, residual oscillation with friction (paper II-F)"}
   - {controller: ztorque, reason: "baseline without feedforward: overshoot in A, residual oscillation in B and C (paper VIII-A to C)"}
-  # Our own laws where they miss a criterion (README, Controllers; not hidden by loosening
-  # the criteria): in C mid's first plateau keeps 7.4 rpm peak-to-peak after the release
-  # surge (tests/controllers/test_friction_scenarios.py keeps the 5 rpm criterion as a
-  # strict xfail with this number; ztorque_ff meets it with its wave prediction).
-  - {scenario: paper-c, controller: mid, reason: "C: first plateau residual 7.4 rpm > 5 (release surge tail, barely damped 1-8 Hz modes)"}

@@ -96,6 +96,7 @@ def test_disturbance_rejection_auto_follows_compare_on_friction_and_c_tuning(tmp
         "disturbance_rejection": True,
         "break_mode": "speed",
         "feedback_lowpass_hz": 0.5,
+        "wave_absorption": True,
     }
     assert ctrl[("paper-c", "stiff_pi")] == {"name": "stiff_pi"}
     assert cases[("paper-b", "mid")].name == "paper-b/mid + DR"
@@ -259,7 +260,11 @@ def test_the_builtin_campaigns_load_and_expand():
     }  # fmt: skip
     assert "paper-b/ztorque_ff + DR" not in expected
     assert "paper-c/ztorque_ff + DR" not in expected  # with its wave prediction
-    assert "paper-c/mid + DR" in expected
+    assert "paper-c/mid + DR" not in expected  # with its wave absorption
+    # every proposed law meets the criteria: only the baselines are expected to fail
+    assert {c.controller for c in paper if c.expected_failure is not None} == {
+        "stiff_pi", "softtorque", "ztorque",
+    }  # fmt: skip
     latency = load_campaign("latency")
     assert {"latency_ms", "torque_lsb_nm", "controller"} <= set(latency.axes)
     assert latency.heatmaps and latency.heatmaps[0].x == "latency_ms"

@@ -52,7 +52,11 @@ def test_friction_scenarios_get_both_settings_and_c_its_tuning():
         ("paper-c", False),
         ("paper-c", True),
     ]
-    assert dict(cases[-1].params) == {"break_mode": "speed", "feedback_lowpass_hz": 0.5}
+    assert dict(cases[-1].params) == {
+        "break_mode": "speed",
+        "feedback_lowpass_hz": 0.5,
+        "wave_absorption": True,
+    }
     table = markdown_table([(cases[-1], {"overshoot_pct": 1.0, "settling_time_s": None})])
     assert "never" in table and "feedback_lowpass_hz=0.5" in table
     assert Case("paper-b", "mid", True).overrides == [
@@ -66,8 +70,9 @@ def test_perf_controllers_rows_cover_every_controller_and_variant():
 
     assert {r["controller"] for r in rows} == set(controllers.names())
     variants = {(r["controller"], r["feedback"]) for r in rows}
-    assert {("mid", "output"), ("recursive", "output"), ("ztorque_ff", "prediction")} <= variants
+    assert {("mid", "output"), ("recursive", "output"), ("ztorque_ff", "prediction"),
+            ("mid", "absorption")} <= variants  # fmt: skip
     for row in rows:
-        assert row["feedback"] in ("state", "output", "prediction")
+        assert row["feedback"] in ("state", "output", "prediction", "absorption")
         if row["median_us"] is not None:
             assert 0 < row["median_us"] <= row["p99_us"]

@@ -20,16 +20,19 @@ CONTEXT = scenario_context("paper-b")  # friction, two sections: every feature i
 LIMIT = CONTEXT.torque_limit_nm
 
 # (name, params) pairs: every controller as configured by default, and with the
-# switching-mode disturbance rejection; and ZTorque's wave prediction (which needs it here)
+# switching-mode disturbance rejection; and ZTorque's wave prediction and MID's wave
+# absorption (which need it here)
 VARIANTS = (
     [(n, {}) for n in NAMES]
     + [(n, {"disturbance_rejection": True}) for n in NAMES]
     + [("ztorque_ff", {"wave_prediction": True, "disturbance_rejection": True})]
+    + [("mid", {"wave_absorption": True, "disturbance_rejection": True})]
 )  # fmt: skip
 IDS = [
     n
     + ("+DR" if p.get("disturbance_rejection") else "")
     + ("+WP" if p.get("wave_prediction") else "")
+    + ("+WA" if p.get("wave_absorption") else "")
     for n, p in VARIANTS
 ]
 

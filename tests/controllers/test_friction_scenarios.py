@@ -4,8 +4,8 @@ With it, ``ztorque_ff`` and ``mid`` reach both plateaus with no stick-slip event
 initial release (the recursive law: ``tests/controllers/test_recursive.py``); without it,
 or with the stiff PI, the metrics are measurably worse.  C runs with the adjustments of
 :data:`bench.compare.DR_TUNING` (the paper low-pass filters the control input in C; ztorque_ff
-predicts the upgoing waves); there mid's first-plateau residual stays above 5 rpm
-(see :func:`test_c_residual_below_5_rpm`).
+and mid predict the upgoing waves and absorb them at the top: test_wave_predictor.py,
+test_mid_absorption.py).
 """
 
 from __future__ import annotations
@@ -46,16 +46,7 @@ def test_b_residual_below_5_rpm_on_both_plateaus(name):
         assert window["residual_osc_rpm"] < 5.0, summary(metrics)
 
 
-MID_C = pytest.mark.xfail(
-    strict=True,
-    reason="C, first plateau (50-60 s): mid 7.4 rpm peak-to-peak (second plateau 2.4 rpm): "
-    "the release excites 1-8 Hz modes the plant damps at k_t/2 = 0.025/s, and MID's "
-    "feedback, low-passed at 0.5 Hz, leaves them to the drive's inertia, which reflects "
-    "them whole (ztorque_ff absorbs them with its wave prediction: test_wave_predictor.py)",
-)
-
-
-@pytest.mark.parametrize("name", ["ztorque_ff", pytest.param("mid", marks=MID_C)])
+@pytest.mark.parametrize("name", TRACKERS)
 def test_c_residual_below_5_rpm(name):
     _, metrics = closed_loop("paper-c", name, dr_params("paper-c", name))
     for window in metrics["windows"]:

@@ -1,0 +1,154 @@
+"""MID's wave absorption: the reflection it realises, the plant it leaves MID below its
+band, its limits, and the closed loop it is for (scenario C's first plateau)."""
+
+from __future__ import annotations
+
+import cmath
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import controllers
+from bench.errors import ConfigError
+from controllers.base import Measurement
+from controllers.mid import MIDParams, WaveAbsorber
+from tests.controllers.helpers import closed_loop, scenario_context, scenario_run
+from tests.controllers.test_friction_scenarios import dr_params, summary
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "top_reflection.py"
+AMPLITUDE_RAD_S = 0.1
+
+
+def _reflection_function():
+    spec = importlib.util.spec_from_file_location("top_reflection", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.reflection
+
+
+class ExactFuture:
+    """The absorber alone (no law torque) with the incident wave's exact future.
+
+    On the semi-infinite pipe of ``scripts/top_reflection.py`` the incident wave is the
+    sinusoid it injects, so β(k + L) is known: this isolates the absorber's realisation
+    (band, speed loop, hold) from the predictor, which is checked against the plant in
+    ``test_wave_predictor.py``.
+    """
+
+    def __init__(self, context, gain: float, frequency_hz: float) -> None:
+        params = MIDParams(wave_absorption=True, absorption_gain=gain)
+        self.absorber = WaveAbsorber(context, params, switching=False)
+        wave = self.absorber.wave
+        lead_s = wave.lead_steps * context.period_s
+        omega = 2 * math.pi * frequency_hz
+        self._t_s = 0.0
+
+        def exact(weight: float) -> float:
+            if weight == 0:
+                return 0.0
+            now = AMPLITUDE_RAD_S * math.sin(omega * self._t_s)
+            return AMPLITUDE_RAD_S * math.sin(omega * (self._t_s + lead_s)) - now
+
+        wave.increment = exact
+
+    def step(self, meas: Measurement, t_s: float) -> float:
+        self._t_s = t_s
+        return self.absorber.step(meas, t_s, 0.0, 0.0, holding=False)
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    context = scenario_context("paper-a")  # frictionless: the absorber runs from the start
+    string = context.string
+    return context, string.sections[0].impedance_nms, string.top_drive_inertia_kgm2
+
+
+def band_response(frequency_hz: float, lead_s: float, period_s: float) -> complex:
+    """G(f) of the ideal absorber: the first-order high-pass at 0.7 Hz times the analog
+    4th-order Butterworth at 6 Hz, advanced by the lead, delayed by half a period (hold)."""
+    s = 2j * math.pi * frequency_hz
+    poles = [cmath.exp(1j * math.pi * (2 * n + 5) / 8) for n in range(4)]  # unit Butterworth
+    butterworth = 1.0 / math.prod(s / (2 * math.pi * 6.0) - p for p in poles)
+    highpass = s / (s + 2 * math.pi * 0.7)
+    return highpass * butterworth * cmath.exp(s * (lead_s - 0.5 * period_s))
+
+
+@pytest.mark.parametrize("gain", [0.3, 1.0])
+@pytest.mark.parametrize("frequency_hz", [1.0, 2.0, 3.0])
+def test_in_its_band_the_drive_reflects_like_an_impedance(pipe, gain, frequency_hz):
+    """R = 2·k/(1+k)·G − 1 with G the band's response: −(1−k)/(1+k) where G ≈ 1, the
+    law ZTorque realises, from a drive that is otherwise the bare inertia (|R| = 1)."""
+    context, zeta, inertia = pipe
+    reflection = _reflection_function()
+    probe = ExactFuture(context, gain, frequency_hz)
+    lead_s = probe.absorber.wave.lead_steps * context.period_s
+    r = reflection(lambda: ExactFuture(context, gain, frequency_hz), frequency_hz, zeta,
+                   inertia, context.period_s, AMPLITUDE_RAD_S)  # fmt: skip
+    expected = 2 * gain / (1 + gain) * band_response(frequency_hz, lead_s, context.period_s) - 1
+    # what is left is the speed loop's lag (ω_bw = 50 rad/s): 0.02-0.05 here
+    assert abs(r - expected) < 0.06, (r, expected)
+    assert abs(r) < 0.8  # far from the bare inertia's |R| = 1
+
+
+def test_below_its_band_the_drive_is_the_bare_inertia(pipe):
+    """At 0.05 Hz (the high-pass passes 7 %) R is the free inertia's (ζ − jωI)/(ζ + jωI):
+    the plant MID's roots were placed for."""
+    context, zeta, inertia = pipe
+    reflection = _reflection_function()
+    frequency_hz = 0.05
+    r = reflection(lambda: ExactFuture(context, 1.0, frequency_hz), frequency_hz, zeta,
+                   inertia, context.period_s, AMPLITUDE_RAD_S)  # fmt: skip
+    jw_i = 1j * 2 * math.pi * frequency_hz * inertia
+    free = (zeta - jw_i) / (zeta + jw_i)
+    assert abs(r - free) < 0.1, (r, free)
+    assert abs(r) > 0.9  # far from what k = 1 does in the band (R = 0)
+
+
+def test_it_refuses_what_it_cannot_do():
+    context = scenario_context("paper-c")
+    with pytest.raises(ConfigError, match=r"wave_absorption.*disturbance_rejection: true"):
+        controllers.create("mid", {"wave_absorption": True}, context)
+    with pytest.raises(ConfigError, match="prediction_band_hz=3"):
+        controllers.create("mid", {"wave_absorption": True, "disturbance_rejection": True,
+                                   "prediction_band_hz": 3}, context)  # fmt: skip
+    with pytest.raises(ConfigError, match=r"absorption_highpass_hz=7.*prediction_band_hz=6"):
+        controllers.create("mid", {"absorption_highpass_hz": 7}, context)
+    with pytest.raises(ConfigError, match="absorption_gain must be > 0"):
+        controllers.create("mid", {"absorption_gain": 0}, context)
+
+
+def test_the_planned_waves_are_not_absorbed():
+    """A (no friction, absorber from the start): the feedforward launches waves on purpose;
+    absorbing them would bend the tracking (2.96 rpm off during the ramps when the
+    absorber did not subtract the plan's β); MID's tracking stays what it was."""
+    plain, plain_metrics = closed_loop("paper-a", "mid")
+    run, metrics = closed_loop("paper-a", "mid", (("wave_absorption", True),))
+    assert np.abs(run.internals["absorption_nm"]).max() > 0.0  # it did run
+    gap_rpm = np.abs(run.omega_dh_rad_s - plain.omega_dh_rad_s).max() * 60 / (2 * math.pi)
+    assert gap_rpm < 0.3, gap_rpm
+    assert metrics["rmse_rpm"] < 2 * plain_metrics["rmse_rpm"] + 0.05, (metrics, plain_metrics)
+
+
+def test_wave_absorption_is_what_brings_mid_below_5_rpm_in_c():
+    """C, with the DR adjustments: MID's first plateau rings at 7.45 rpm without it."""
+    params = dr_params("paper-c", "mid")
+    assert ("wave_absorption", True) in params
+    without = tuple((k, False if k == "wave_absorption" else v) for k, v in params)
+    _, with_it = closed_loop("paper-c", "mid", params)
+    _, plain = closed_loop("paper-c", "mid", without)
+    first = [m["windows"][0]["residual_osc_rpm"] for m in (with_it, plain)]
+    assert first[0] < 5.0 <= first[1], (summary(with_it), summary(plain))
+    assert with_it["stick_slip_events"] == 0
+
+
+def test_a_long_frictionless_run_stays_quiet():
+    """300 s of A: a mode the absorber fed (|R| > 1 somewhere) would grow from rounding
+    noise; the torque settles instead."""
+    run, _ = scenario_run("paper-a", "duration_s=300",
+                          "controller={name: mid, wave_absorption: true}")  # fmt: skip
+    t, u = run.t_s, run.tau_motor_nm
+    late = [np.ptp(u[(t >= a) & (t < a + 50)]) for a in (150, 250)]
+    assert late[1] <= late[0] + 1.0 and late[1] < 50.0, late
