@@ -53,6 +53,25 @@ def test_c_residual_below_5_rpm(name):
         assert window["residual_osc_rpm"] < 5.0, summary(metrics)
 
 
+@pytest.mark.parametrize(
+    ("name", "option", "plain_rpm"),
+    [("ztorque_ff", "wave_prediction", 6.80), ("mid", "wave_absorption", 7.45)],
+)
+def test_the_predicted_wave_is_what_brings_c_below_5_rpm(name, option, plain_rpm):
+    """C, with the DR adjustments: without the option that absorbs the predicted upgoing
+    wave at the top, the first plateau rings at ``plain_rpm`` (test_wave_predictor.py,
+    test_mid_absorption.py)."""
+    params = dr_params("paper-c", name)
+    assert (option, True) in params
+    without = tuple((k, False if k == option else v) for k, v in params)
+    _, with_it = closed_loop("paper-c", name, params)
+    _, plain = closed_loop("paper-c", name, without)
+    first = [m["windows"][0]["residual_osc_rpm"] for m in (with_it, plain)]
+    assert first[0] < 5.0 <= first[1], (summary(with_it), summary(plain))
+    assert first[1] == pytest.approx(plain_rpm, abs=0.5)  # the README's number
+    assert with_it["stick_slip_events"] == 0
+
+
 def worse(candidate, reference) -> bool:
     """More stick-slip, or twice the worst residual, or 1.5x the tracking error."""
     return (

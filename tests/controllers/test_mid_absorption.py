@@ -16,7 +16,6 @@ from bench.errors import ConfigError
 from controllers.base import Measurement
 from controllers.mid import MIDParams, WaveAbsorber
 from tests.controllers.helpers import closed_loop, scenario_context, scenario_run
-from tests.controllers.test_friction_scenarios import dr_params, summary
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "top_reflection.py"
 AMPLITUDE_RAD_S = 0.1
@@ -130,18 +129,6 @@ def test_the_planned_waves_are_not_absorbed():
     gap_rpm = np.abs(run.omega_dh_rad_s - plain.omega_dh_rad_s).max() * 60 / (2 * math.pi)
     assert gap_rpm < 0.3, gap_rpm
     assert metrics["rmse_rpm"] < 2 * plain_metrics["rmse_rpm"] + 0.05, (metrics, plain_metrics)
-
-
-def test_wave_absorption_is_what_brings_mid_below_5_rpm_in_c():
-    """C, with the DR adjustments: MID's first plateau rings at 7.45 rpm without it."""
-    params = dr_params("paper-c", "mid")
-    assert ("wave_absorption", True) in params
-    without = tuple((k, False if k == "wave_absorption" else v) for k, v in params)
-    _, with_it = closed_loop("paper-c", "mid", params)
-    _, plain = closed_loop("paper-c", "mid", without)
-    first = [m["windows"][0]["residual_osc_rpm"] for m in (with_it, plain)]
-    assert first[0] < 5.0 <= first[1], (summary(with_it), summary(plain))
-    assert with_it["stick_slip_events"] == 0
 
 
 def test_a_long_frictionless_run_stays_quiet():

@@ -14,8 +14,7 @@ from controllers.observer import ButterworthLowPass, CharacteristicModel
 from controllers.wave_predictor import TopWavePredictor
 from plant_emulator.model import DrillStringPlant
 from plant_emulator.params import Section, StringParams
-from tests.controllers.helpers import closed_loop, scenario_context, scenario_run
-from tests.controllers.test_friction_scenarios import dr_params, summary
+from tests.controllers.helpers import scenario_context, scenario_run
 from tests.plant.strings import PIPE
 
 PERIOD = 0.01
@@ -110,18 +109,6 @@ def test_the_lead_pays_for_the_hold_and_the_band():
     ctrl = controllers.create("ztorque_ff", {"wave_prediction": True}, scenario_context("paper-a"))
     expected = 0.5 + 2.6131259 / (2 * math.pi * 6.0) / PERIOD
     assert ctrl.prediction_lead_steps == pytest.approx(expected, rel=1e-6)
-
-
-def test_wave_prediction_is_what_brings_c_below_5_rpm():
-    """C, with the DR adjustments: the first plateau rings at 6.8 rpm without prediction."""
-    params = dr_params("paper-c", "ztorque_ff")
-    assert ("wave_prediction", True) in params
-    without = tuple((k, False if k == "wave_prediction" else v) for k, v in params)
-    _, with_it = closed_loop("paper-c", "ztorque_ff", params)
-    _, plain = closed_loop("paper-c", "ztorque_ff", without)
-    first = [m["windows"][0]["residual_osc_rpm"] for m in (with_it, plain)]
-    assert first[0] < 5.0 <= first[1], (summary(with_it), summary(plain))
-    assert with_it["stick_slip_events"] == 0
 
 
 def test_a_long_frictionless_run_stays_quiet():
