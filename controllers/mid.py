@@ -154,6 +154,10 @@ def centred_fit_weights(offsets_s: np.ndarray, degree: int = 3) -> np.ndarray:
     return np.array([pinv[0], pinv[1], 2.0 * pinv[2]])
 
 
+#: Bound of the absorber's integral, the drive's angle behind the bare inertia's, rad.
+MAX_ANGLE_LAG_RAD = 2.0
+
+
 class WaveAbsorber:
     """The top drive's extra torque that absorbs the predicted upgoing wave in a band.
 
@@ -185,7 +189,7 @@ class WaveAbsorber:
         # explicit state
         self._lp_rad_s = 0.0  # low-passed band output (the high-pass is x − LP(x)), rad/s
         self._omega_v_rad_s = 0.0  # the bare inertia's speed under the law's torque, rad/s
-        self._integral_rad = 0.0  # ∫(target − ω_TD) dt, rad
+        self._integral_rad = 0.0  # ∫(target − ω_TD) dt, rad (bounded)
 
     def step(
         self, meas: Measurement, t_s: float, law_nm: float, planned_beta_rad_s: float, holding: bool
@@ -209,10 +213,15 @@ class WaveAbsorber:
         else:
             shift = self._ratio * weight
             error = self._omega_v_rad_s + shift * band - meas.omega_td_rad_s
-            # no anti-windup on purpose: after the motor saturates (25 % of 30-40 s in C)
-            # the integral is what brings the drive back onto ω_v, the trajectory MID's
-            # design assumes (C: 3.15 rpm; 3.54 with ZTorque's conditional integration)
-            self._integral_rad += error * self._period_s
+            # The integral is the drive's angle behind the bare inertia's.  No conditional
+            # anti-windup: after the motor saturates (29 % of 28-40 s in C) it is what
+            # brings the drive back onto the angle, hence the twist, that MID's design
+            # assumes (C: 3.57 rpm; ZTorque's conditional integration 4.07, k = 1 5.69).
+            # It peaks at 0.31 rad in C (1.5 rad at k = 1), against the pipe's 35 rad of
+            # twist on the plateau; the bound only stops a runaway.
+            bound = MAX_ANGLE_LAG_RAD
+            lag = self._integral_rad + error * self._period_s
+            self._integral_rad = min(max(lag, -bound), bound)
             torque = (
                 self._inertia * shift * band_rate
                 + self._kp_nms * error

@@ -14,7 +14,7 @@ import pytest
 import controllers
 from bench.errors import ConfigError
 from controllers.base import Measurement
-from controllers.mid import MIDParams, WaveAbsorber
+from controllers.mid import MAX_ANGLE_LAG_RAD, MIDParams, WaveAbsorber
 from tests.controllers.helpers import closed_loop, scenario_context, scenario_run
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "top_reflection.py"
@@ -104,6 +104,23 @@ def test_below_its_band_the_drive_is_the_bare_inertia(pipe):
     free = (zeta - jw_i) / (zeta + jw_i)
     assert abs(r - free) < 0.1, (r, free)
     assert abs(r) > 0.9  # far from what k = 1 does in the band (R = 0)
+
+
+def test_a_drive_that_cannot_follow_winds_its_integral_up_to_the_bound_only(pipe):
+    """A stalled drive (ω_TD = 0 while the law's torque spins the bare inertia up): the
+    integral, the drive's angle behind ω_v, stops at MAX_ANGLE_LAG_RAD and the torque
+    is then P and I on that error, nothing more."""
+    context, _, inertia = pipe
+    absorber = WaveAbsorber(context, MIDParams(wave_absorption=True), switching=False)
+    absorber.wave.increment = lambda weight: 0.0  # no incident wave: B stays 0
+    stalled = Measurement(0.0, 0.0, 0.0, 0.0, 0.0)
+    law_nm, h = 10_000.0, context.period_s
+    torques = [absorber.step(stalled, k * h, law_nm, 0.0, holding=False) for k in range(3000)]
+    assert absorber._integral_rad == MAX_ANGLE_LAG_RAD
+    # ω_v has run on open-loop since the blend began: the torque is kp·Δω + ki·bound
+    gap = absorber._omega_v_rad_s - law_nm * h / inertia  # ω_v before the last step
+    kp, ki = inertia * 50.0, inertia * 50.0**2 / 10
+    assert torques[-1] == pytest.approx(kp * gap + ki * MAX_ANGLE_LAG_RAD, rel=1e-9)
 
 
 def test_it_refuses_what_it_cannot_do():
