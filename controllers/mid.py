@@ -99,6 +99,9 @@ class MIDParams(ControllerParams):
         Upper edge: corner of the 4th-order Butterworth behind the prediction, Hz.
     absorption_bandwidth_rad_s : float
         Bandwidth of the speed loop that realises the absorption, rad/s.
+    loop_delay_s : float
+        Known delay around the loop beyond the hold (measurement and command paths), s:
+        the prediction looks that much further ahead.
     """
 
     output_feedback: bool = False
@@ -117,6 +120,7 @@ class MIDParams(ControllerParams):
     absorption_highpass_hz: float = 0.7
     prediction_band_hz: float = 6.0
     absorption_bandwidth_rad_s: float = 50.0
+    loop_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -129,6 +133,8 @@ class MIDParams(ControllerParams):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be > 0, got {value!r}")
+        if not (math.isfinite(self.loop_delay_s) and self.loop_delay_s >= 0):
+            raise ConfigError(f"loop_delay_s must be >= 0, got {self.loop_delay_s!r}")
         if not self.absorption_highpass_hz < self.prediction_band_hz:
             raise ConfigError(
                 f"absorption_highpass_hz={self.absorption_highpass_hz!r} must be below "
@@ -174,7 +180,11 @@ class WaveAbsorber:
 
     def __init__(self, context: ControlContext, params: MIDParams, *, switching: bool) -> None:
         self.wave = PredictedWave(
-            context, params.prediction_band_hz, switching=switching, option="wave_absorption"
+            context,
+            params.prediction_band_hz,
+            switching=switching,
+            option="wave_absorption",
+            loop_delay_s=params.loop_delay_s,
         )
         period = context.period_s
         self._period_s = period

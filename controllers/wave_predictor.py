@@ -124,9 +124,10 @@ class PredictedWave:
     """The upgoing wave at the top, predicted behind a steep band, and when a law may use it.
 
     Shared by ZTorque's ``wave_prediction`` and MID's ``wave_absorption``: a
-    :class:`TopWavePredictor` with lead ``L = 1/2 + D/h`` (D the DC group delay of the
-    4th-order Butterworth band at ``band_hz``; the hold's half period and the band's lag
-    are paid for with the lead), the band itself, and the schedule: with disturbance
+    :class:`TopWavePredictor` with lead ``L = 1/2 + (D + d)/h`` (D the DC group delay of
+    the 4th-order Butterworth band at ``band_hz``, d the loop's known extra delay; the
+    hold's half period, the band's lag and the delay are paid for with the lead), the
+    band itself, and the schedule: with disturbance
     rejection (``switching``) the prediction starts :data:`PREDICTION_START_T_TOT`·t_tot
     after the release (after t_tot the release has reached the top; the ~2·t_tot of
     history read then postdates it) and is blended in over :data:`PREDICTION_BLEND_S`;
@@ -142,6 +143,8 @@ class PredictedWave:
         The law runs the switching-mode disturbance rejection.
     option : str
         The law's parameter that asked for it (named in the errors).
+    loop_delay_s : float
+        Known delay around the loop beyond the hold (measurement and command paths), s.
 
     Raises
     ------
@@ -151,19 +154,26 @@ class PredictedWave:
     """
 
     def __init__(
-        self, context: ControlContext, band_hz: float, *, switching: bool, option: str
+        self,
+        context: ControlContext,
+        band_hz: float,
+        *,
+        switching: bool,
+        option: str,
+        loop_delay_s: float = 0.0,
     ) -> None:
         period = context.period_s
         self.band = ButterworthLowPass(PREDICTION_BAND_ORDER, band_hz, period)
         #: L, in control periods.
-        self.lead_steps = 0.5 + self.band.group_delay_s / period
+        self.lead_steps = 0.5 + (self.band.group_delay_s + loop_delay_s) / period
         try:
             self.predictor = TopWavePredictor(
                 CharacteristicModel.of(context.string, period), self.lead_steps
             )
         except ConfigError as err:
+            delay = f", loop_delay_s={loop_delay_s!r}" if loop_delay_s else ""
             raise ConfigError(
-                f"prediction_band_hz={band_hz!r}: {err}; "
+                f"prediction_band_hz={band_hz!r}{delay}: {err}; "
                 "a higher corner lags less and needs less lead"
             ) from err
         self._zeta = context.string.sections[0].impedance_nms

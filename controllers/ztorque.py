@@ -54,8 +54,9 @@ Wave prediction (an extension; off by default)
 from the surface data (:class:`~controllers.wave_predictor.TopWavePredictor`: the
 string model inverted sideways from the top, the BHA integrated forward) and swaps the
 first-order band for a 4th-order Butterworth at ``prediction_band_hz`` (default 6 Hz),
-with ``L = 1/2 + (its DC group delay)/h``: the hold's half period and the filter's lag
-are paid for with the lead, so the drive matches well into the 1-8 Hz that the release
+with ``L = 1/2 + (its DC group delay + loop_delay_s)/h``: the hold's half period, the
+filter's lag and a known delay of the measurement and command paths are paid for with
+the lead, so the drive matches well into the 1-8 Hz that the release
 of scenario C leaves ringing, and the steep roll-off keeps the law passive where the
 interpolated prediction is poor (above ~20 Hz).  The prediction holds while the whole
 string slides: without disturbance rejection it is used from the start (a frictionless
@@ -114,6 +115,9 @@ class ZTorqueParams(ControllerParams):
         (see the module docstring).
     prediction_band_hz : float
         Corner of the 4th-order Butterworth band used with ``wave_prediction``, Hz.
+    loop_delay_s : float
+        Known delay around the loop beyond the hold (measurement and command paths), s:
+        the prediction looks that much further ahead.
     """
 
     impedance_gain: float = 1.0
@@ -124,6 +128,7 @@ class ZTorqueParams(ControllerParams):
     absorption_hz: float = 1.0
     wave_prediction: bool = False
     prediction_band_hz: float = 6.0
+    loop_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -134,6 +139,8 @@ class ZTorqueParams(ControllerParams):
             raise ConfigError(f"absorption_hz must be >= 0, got {self.absorption_hz!r}")
         if not (self.prediction_band_hz > 0 and math.isfinite(self.prediction_band_hz)):
             raise ConfigError(f"prediction_band_hz must be > 0, got {self.prediction_band_hz!r}")
+        if not (self.loop_delay_s >= 0 and math.isfinite(self.loop_delay_s)):
+            raise ConfigError(f"loop_delay_s must be >= 0, got {self.loop_delay_s!r}")
         for name in ("speed_ki_nm", "highpass_hz"):
             value = getattr(self, name)
             if value is not None and not value >= 0:
@@ -211,6 +218,7 @@ class ZTorque(Controller):
                 params.prediction_band_hz,
                 switching=self.mode is not Mode.OFF,
                 option="wave_prediction",
+                loop_delay_s=params.loop_delay_s,
             )
             self.prediction_lead_steps = self._wave.lead_steps
         # explicit state

@@ -13,7 +13,7 @@ from __future__ import annotations
 import pytest
 
 from bench.compare import dr_tuning
-from tests.controllers.helpers import closed_loop
+from tests.controllers.helpers import closed_loop, scenario_run
 
 TRACKERS = ("ztorque_ff", "mid")
 
@@ -70,6 +70,23 @@ def test_the_predicted_wave_is_what_brings_c_below_5_rpm(name, option, plain_rpm
     assert first[0] < 5.0 <= first[1], (summary(with_it), summary(plain))
     assert first[1] == pytest.approx(plain_rpm, abs=0.5)  # the README's number
     assert with_it["stick_slip_events"] == 0
+
+
+@pytest.mark.parametrize("name", TRACKERS)
+def test_a_known_loop_delay_in_the_lead_holds_c_at_20_ms(name):
+    """C with 20 ms of command latency: the prediction that does not know it rings on
+    both plateaus (ztorque_ff 5.3 / 6.9, mid 13.7 / 34.1 rpm); told ``loop_delay_s``
+    (behind an 8 Hz band, so the lead still fits the collar's round trip) it holds."""
+    latency = "link.command.latency_s=0.02"
+    tuned = dict(dr_params("paper-c", name))
+    controller = ", ".join(f"{k}: {str(v).lower()}" for k, v in tuned.items())
+    blind = scenario_run("paper-c", latency, f"controller={{name: {name}, {controller}}}")[1]
+    told = scenario_run("paper-c", latency, f"controller={{name: {name}, {controller}, "
+                        "prediction_band_hz: 8, loop_delay_s: 0.02}")[1]  # fmt: skip
+    blind_rpm = max(w["residual_osc_rpm"] for w in blind["windows"])
+    told_rpm = max(w["residual_osc_rpm"] for w in told["windows"])
+    assert told_rpm < 5.0 <= blind_rpm, (summary(told), summary(blind))
+    assert told["stick_slip_events"] == 0
 
 
 def worse(candidate, reference) -> bool:

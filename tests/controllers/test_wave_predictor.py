@@ -105,10 +105,20 @@ def test_the_band_is_a_4th_order_butterworth():
         assert amplitude == pytest.approx(expected * hold, rel=0.02)
 
 
-def test_the_lead_pays_for_the_hold_and_the_band():
+def test_the_lead_pays_for_the_hold_the_band_and_a_known_loop_delay():
     ctrl = controllers.create("ztorque_ff", {"wave_prediction": True}, scenario_context("paper-a"))
     expected = 0.5 + 2.6131259 / (2 * math.pi * 6.0) / PERIOD
     assert ctrl.prediction_lead_steps == pytest.approx(expected, rel=1e-6)
+    params = {"wave_prediction": True, "prediction_band_hz": 8.0, "loop_delay_s": 0.02}
+    ctrl = controllers.create("ztorque_ff", params, scenario_context("paper-a"))
+    expected = 0.5 + (2.6131259 / (2 * math.pi * 8.0) + 0.02) / PERIOD
+    assert ctrl.prediction_lead_steps == pytest.approx(expected, rel=1e-6)
+    # at 6 Hz the band's lag alone fills the collar's 8 periods: no room for 10 ms more
+    with pytest.raises(ConfigError, match=r"prediction_band_hz=6\.0, loop_delay_s=0\.01"):
+        controllers.create("ztorque_ff", {"wave_prediction": True, "loop_delay_s": 0.01},
+                           scenario_context("paper-a"))  # fmt: skip
+    with pytest.raises(ConfigError, match="loop_delay_s must be >= 0"):
+        controllers.create("ztorque_ff", {"loop_delay_s": -0.01}, scenario_context("paper-a"))
 
 
 def test_a_long_frictionless_run_stays_quiet():
