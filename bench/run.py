@@ -380,6 +380,12 @@ class RunSession:
         from drivers.supervisor import Supervisor
 
         opts = self.options
+        if "controller" in opts.nodes:
+            # a law that cannot be built for this string is bad input (exit 2), found
+            # before any bus or child exists rather than as a crashed node
+            from bench.simulate import build_controller
+
+            build_controller(self.scenario)
         self.bus_session = BusSession(opts.bus)
         if not self.bus_session.spec.crosses_processes:
             raise ConfigError(

@@ -11,12 +11,14 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 import controllers
 from bench.config import RPM_PER_RAD_S as _RPM
 from bench.config import Scenario
+from bench.errors import ConfigError
 from controllers.base import TRUTH, ControlContext, Controller, Measurement
 from drivers.impairments import LinkImpairments
 from plant_emulator.model import DrillStringPlant, PlantOutput
@@ -82,10 +84,21 @@ def build_context(scenario: Scenario) -> ControlContext:
 
 
 def build_controller(scenario: Scenario) -> Controller:
-    """The scenario's controller with its validated parameters."""
-    return controllers.create(
-        scenario.controller_name, scenario.controller_params, build_context(scenario)
-    )
+    """The scenario's controller with its validated parameters.
+
+    Raises
+    ------
+    ConfigError
+        Parameters that are valid alone but not for this scenario's string (the
+        message names the scenario file and the controller block).
+    """
+    try:
+        return controllers.create(
+            scenario.controller_name, scenario.controller_params, build_context(scenario)
+        )
+    except ConfigError as err:
+        where = Path(scenario.source).name
+        raise ConfigError(f"{where}: controller ({scenario.controller_name}): {err}") from err
 
 
 def measurement_from(output: PlantOutput, truth: bool) -> Measurement:

@@ -87,6 +87,21 @@ def test_bad_input_is_exit_2_on_one_line(tmp_path):
     assert "Traceback" not in cli.err_text
 
 
+@pytest.mark.parametrize("command", ["run", "simulate"])
+def test_a_law_that_cannot_be_built_for_the_string_is_exit_2_before_any_node(tmp_path, command):
+    """Valid parameters alone, not for C's string (friction without the rejection)."""
+    out = ["--out", str(tmp_path / "log")] if command == "run" else []
+    cli = run_cli([command, "paper-c", "--controller", "mid",
+                   "--set", "controller.wave_absorption=true", *out])  # fmt: skip
+    assert cli.proc.returncode == 2, cli.err_text
+    errors = [line for line in cli.err_text.splitlines() if "error:" in line]
+    assert len(errors) == 1, cli.err_text
+    assert "paper-c.yaml: controller (mid): wave_absorption" in errors[0]
+    assert "disturbance_rejection: true" in errors[0]
+    assert "node failed" not in cli.err_text and "Traceback" not in cli.err_text
+    assert not (tmp_path / "log").exists()  # nothing was started
+
+
 def test_the_in_process_virtual_bus_is_refused(tmp_path):
     cli = run_cli(["run", "paper-a", "--bus", "virtual:x", "--out", str(tmp_path / "x")])
     assert cli.proc.returncode == 2
