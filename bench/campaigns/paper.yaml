@@ -20,7 +20,7 @@
 name: paper
 description: >-
   The paper's three scenarios x every controller: its comparison with our numbers; the
-  baselines it reports failing, and the misses of our own laws, are expected failures.
+  baselines it reports failing are expected failures (our own laws meet every criterion).
 matrix:
   scenario: [paper-a, paper-b, paper-c]
   controller: [stiff_pi, softtorque, ztorque, ztorque_ff, mid, recursive]
