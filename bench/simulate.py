@@ -92,10 +92,9 @@ def build_controller(scenario: Scenario) -> Controller:
         Parameters that are valid alone but not for this scenario's string (the
         message names the scenario file and the controller block).
     """
+    context = build_context(scenario)
     try:
-        return controllers.create(
-            scenario.controller_name, scenario.controller_params, build_context(scenario)
-        )
+        return controllers.create(scenario.controller_name, scenario.controller_params, context)
     except ConfigError as err:
         where = Path(scenario.source).name
         raise ConfigError(f"{where}: controller ({scenario.controller_name}): {err}") from err

@@ -34,7 +34,8 @@ predicted L periods ahead behind a band — the high-pass at ``absorption_highpa
 ZTorque's 4th-order Butterworth at ``prediction_band_hz``
 (:class:`~controllers.wave_predictor.PredictedWave`, same lead and schedule).  In the
 band the drive launches ``α = 2ω − β = 2ω_v − (1−k)/(1+k)·β``: the upgoing wave is
-reflected with ``−(1−k)/(1+k)``, as by ZTorque.  The realisation is ZTorque's speed loop
+reflected with ``−(1−k)/(1+k)``, as by ZTorque (up to ω_v's own response to β through
+τ_TD, ``ζ/|jωI_TD + ζ|``: 0.03 at 1 Hz).  The realisation is ZTorque's speed loop
 on the measured ω_TD (inertia feedforward ``I_TD·k/(1+k)·Ḃ`` plus a PI at
 ``absorption_bandwidth_rad_s``): the same torque fed forward open-loop
 (``k/(1+k)·(I_TD·Ḃ + ζ·B)``) was unstable in C within seconds.
@@ -101,7 +102,8 @@ class MIDParams(ControllerParams):
         Bandwidth of the speed loop that realises the absorption, rad/s.
     loop_delay_s : float
         Known delay around the loop beyond the hold (measurement and command paths), s:
-        the prediction looks that much further ahead.
+        the prediction looks that much further ahead (the plan's β is read as far ahead,
+        which is exact for a command delay and ``d_meas`` early for a measurement delay).
     """
 
     output_feedback: bool = False
@@ -172,7 +174,7 @@ class WaveAbsorber:
     context : ControlContext
         The law's string, control period and torque limit.
     params : MIDParams
-        ``absorption_*`` and ``prediction_band_hz``.
+        ``absorption_*``, ``prediction_band_hz`` and ``loop_delay_s``.
     switching : bool
         The law runs the switching-mode disturbance rejection (see
         :class:`~controllers.wave_predictor.PredictedWave`).
@@ -202,12 +204,36 @@ class WaveAbsorber:
         self._integral_rad = 0.0  # ∫(target − ω_TD) dt, rad (bounded)
 
     def step(
-        self, meas: Measurement, t_s: float, law_nm: float, planned_beta_rad_s: float, holding: bool
+        self,
+        meas: Measurement,
+        t_s: float,
+        law_nm: float,
+        planned_beta_rad_s: float,
+        *,
+        holding: bool,
     ) -> float:
-        """The torque to add to ``law_nm`` (the law's command, d̂ included), N·m.
+        """The torque to add to the law's command for this period.
 
-        ``planned_beta_rad_s`` is the upgoing wave the feedforward's plan expects at the
-        top L periods ahead: the waves it launches on purpose are not absorbed.
+        Parameters
+        ----------
+        meas : Measurement
+            This period's measurements (ω_TD, rad/s; τ_TD, N·m).
+        t_s : float
+            Simulation time, s.
+        law_nm : float
+            The law's command, d̂ included, N·m: what drives ω_v.  During a release hold
+            and in mode 1 the base class commands something else, but the weight is 0
+            there and ω_v is reset to ω_TD at every such step.
+        planned_beta_rad_s : float
+            The upgoing wave the feedforward's plan expects at the top L periods ahead,
+            rad/s: the waves it launches on purpose are not absorbed.
+        holding : bool
+            A release hold is on (no absorption).
+
+        Returns
+        -------
+        float
+            The absorption torque, N·m.
         """
         wave = self.wave
         beta = wave.push(meas)
@@ -314,13 +340,9 @@ class MID(Controller):
     @property
     def preview_s(self) -> float:
         """The feedforward looks this far into the reference's future, s."""
-        if not self.params.feedforward:
-            return 0.0
-        if self._absorber is not None:
-            return max(
-                self._plan.max_advance_s, self._top_plan.max_advance_s + self._absorber_lead_s
-            )
-        return self._plan.max_advance_s
+        # not the absorber's plan read, L periods further: the reference is analytic, and
+        # the switching mode times its break on this (a longer one broke C 74 ms earlier)
+        return self._plan.max_advance_s if self.params.feedforward else 0.0
 
     @property
     def default_source(self) -> str:  # type: ignore[override]
@@ -374,7 +396,9 @@ class MID(Controller):
             if self.params.feedforward:
                 omega, tau = self._top_plan(ref, t_s + self._absorber_lead_s)
                 planned_beta = omega - tau / self._zeta
-            absorption = self._absorber.step(meas, t_s, commanded, planned_beta, self.holding)
+            absorption = self._absorber.step(
+                meas, t_s, commanded, planned_beta, holding=self.holding
+            )
             self._record(absorption_nm=absorption)
             law += absorption
         return law

@@ -74,15 +74,15 @@ def test_the_predicted_wave_is_what_brings_c_below_5_rpm(name, option, plain_rpm
 
 @pytest.mark.parametrize("name", TRACKERS)
 def test_a_known_loop_delay_in_the_lead_holds_c_at_20_ms(name):
-    """C with 20 ms of command latency: the prediction that does not know it rings on
-    both plateaus (ztorque_ff 5.3 / 6.9, mid 13.7 / 34.1 rpm); told ``loop_delay_s``
-    (behind an 8 Hz band, so the lead still fits the collar's round trip) it holds."""
+    """C with 20 ms of command latency, behind an 8 Hz band (so that the lead still fits
+    the collar's round trip with the delay in it): the prediction that does not know the
+    delay rings on both plateaus; told ``loop_delay_s`` it holds."""
     latency = "link.command.latency_s=0.02"
-    tuned = dict(dr_params("paper-c", name))
+    tuned = {**dict(dr_params("paper-c", name)), "prediction_band_hz": 8}
     controller = ", ".join(f"{k}: {str(v).lower()}" for k, v in tuned.items())
     blind = scenario_run("paper-c", latency, f"controller={{name: {name}, {controller}}}")[1]
-    told = scenario_run("paper-c", latency, f"controller={{name: {name}, {controller}, "
-                        "prediction_band_hz: 8, loop_delay_s: 0.02}")[1]  # fmt: skip
+    told_block = f"controller={{name: {name}, {controller}, loop_delay_s: 0.02}}"
+    told = scenario_run("paper-c", latency, told_block)[1]
     blind_rpm = max(w["residual_osc_rpm"] for w in blind["windows"])
     told_rpm = max(w["residual_osc_rpm"] for w in told["windows"])
     assert told_rpm < 5.0 <= blind_rpm, (summary(told), summary(blind))

@@ -87,7 +87,8 @@ def test_in_its_band_the_drive_reflects_like_an_impedance(pipe, gain, frequency_
     r = reflection(lambda: ExactFuture(context, gain, frequency_hz), frequency_hz, zeta,
                    inertia, context.period_s, AMPLITUDE_RAD_S)  # fmt: skip
     expected = 2 * gain / (1 + gain) * band_response(frequency_hz, lead_s, context.period_s) - 1
-    # what is left is the speed loop's lag (ω_bw = 50 rad/s): 0.02-0.05 here
+    # what is left: the speed loop's lag (ω_bw = 50 rad/s) and ω_v's own response to β
+    # through τ_TD (ζ/|jωI + ζ| = 0.03 at 1 Hz): 0.02-0.05 here
     assert abs(r - expected) < 0.06, (r, expected)
     assert abs(r) < 0.8  # far from the bare inertia's |R| = 1
 
@@ -145,14 +146,15 @@ def test_the_planned_waves_are_not_absorbed():
     assert np.abs(run.internals["absorption_nm"]).max() > 0.0  # it did run
     gap_rpm = np.abs(run.omega_dh_rad_s - plain.omega_dh_rad_s).max() * 60 / (2 * math.pi)
     assert gap_rpm < 0.3, gap_rpm
-    assert metrics["rmse_rpm"] < 2 * plain_metrics["rmse_rpm"] + 0.05, (metrics, plain_metrics)
+    assert metrics["rmse_rpm"] < plain_metrics["rmse_rpm"] + 0.05, (metrics, plain_metrics)
 
 
 def test_a_long_frictionless_run_stays_quiet():
     """300 s of A: a mode the absorber fed (|R| > 1 somewhere) would grow from rounding
-    noise; the torque settles instead."""
+    noise; the torque settles instead (0.012 / 0.004 / 0.0 N·m peak-to-peak over
+    100-150 / 150-200 / 250-300 s)."""
     run, _ = scenario_run("paper-a", "duration_s=300",
                           "controller={name: mid, wave_absorption: true}")  # fmt: skip
     t, u = run.t_s, run.tau_motor_nm
-    late = [np.ptp(u[(t >= a) & (t < a + 50)]) for a in (150, 250)]
-    assert late[1] <= late[0] + 1.0 and late[1] < 50.0, late
+    late = [np.ptp(u[(t >= a) & (t < a + 50)]) for a in (100, 150, 250)]
+    assert late[2] <= late[1] <= late[0] + 1e-3 and late[2] < 0.01, late
