@@ -252,8 +252,8 @@ class WaveAbsorber:
             # The integral is the drive's angle behind the bare inertia's.  No conditional
             # anti-windup: after the motor saturates (29 % of 28-40 s in C) it is what
             # brings the drive back onto the angle, hence the twist, that MID's design
-            # assumes (C: 3.57 rpm; ZTorque's conditional integration 4.07, k = 1 5.69).
-            # It peaks at 0.31 rad in C (1.5 rad at k = 1), against the pipe's 35 rad of
+            # assumes (C: 3.15 rpm; ZTorque's conditional integration 3.54, k = 1 5.30).
+            # It peaks at 0.29 rad in C (1.49 rad at k = 1), against the pipe's 35 rad of
             # twist on the plateau; the bound only stops a runaway.
             bound = MAX_ANGLE_LAG_RAD
             lag = self._integral_rad + error * self._period_s
