@@ -22,22 +22,11 @@ import yaml
 
 from bench.errors import ConfigError, UnknownNameError
 from bench.schema import parse_params
+from bench.units import RPM_PER_RAD_S, rad_s_to_rpm, rpm_to_rad_s  # noqa: F401 - re-exported
 from controllers.reference import ReferenceSchedule, ReferenceStep
 from drivers.impairments import LinkImpairments, PathImpairment
 from plant_emulator.params import FrictionParams, NormalForceProfile, Section, StringParams
 from plant_emulator.survey import read_survey, soft_string_normal_force
-
-RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
-
-
-def rpm_to_rad_s(rpm: float) -> float:
-    """Convert rev/min to rad/s."""
-    return rpm / RPM_PER_RAD_S
-
-
-def rad_s_to_rpm(rad_s: float) -> float:
-    """Convert rad/s to rev/min."""
-    return rad_s * RPM_PER_RAD_S
 
 
 @dataclass(frozen=True)

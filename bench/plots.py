@@ -3,7 +3,6 @@ paper's Figures 6-8."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -11,11 +10,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.errors import ConfigError
+from bench.units import RPM_PER_RAD_S as _RPM
 
 if TYPE_CHECKING:
     from bench.simulate import RunResult
-
-_RPM = 60.0 / (2.0 * math.pi)
 
 
 def pyplot() -> Any:

@@ -26,7 +26,6 @@ kN·m against measured depth (bar charts) · ``controller`` one series per inter
 
 from __future__ import annotations
 
-import math
 import os
 import socket
 import subprocess
@@ -41,11 +40,11 @@ import pyarrow as pa
 
 from bench.errors import BenchError, ConfigError
 from bench.mcap_schema import BUS_STATS_FIELDS, PLANT_FIELDS
+from bench.units import RPM_PER_RAD_S as _RPM
 
 RerunMode = Literal["off", "save", "spawn", "serve"]
 RERUN_MODES: tuple[str, ...] = ("off", "save", "spawn", "serve")
 
-_RPM = 60.0 / (2.0 * math.pi)
 _LOOPBACK = "127.0.0.1"
 
 

@@ -37,13 +37,13 @@ from bench.errors import ConfigError
 from bench.logread import RunLog, open_log
 from bench.recording import TOPICS
 from bench.rerun_sink import (
-    _RPM,
     BUS_SERIES,
     PLANT_SERIES,
     _tensor_rows,
     profile_axis,
     time_indexes,
 )
+from bench.units import RPM_PER_RAD_S as _RPM
 
 METHODS = ("columns", "mcap")
 
