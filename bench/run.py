@@ -356,6 +356,7 @@ class RunSession:
         self._latest: tuple | None = None
         self._closed = False
         self._stop_sent = False
+        self._controller: Any = None  # built in start(), handed to the forked controller
         self._bus_lost = False
         self._profile_every = (
             max(1, round(1.0 / (options.profile_hz * self.period_s))) if options.profile_hz else 0
@@ -385,7 +386,7 @@ class RunSession:
             # before any bus or child exists rather than as a crashed node
             from bench.simulate import build_controller
 
-            build_controller(self.scenario)
+            self._controller = build_controller(self.scenario)
         self.bus_session = BusSession(opts.bus)
         if not self.bus_session.spec.crosses_processes:
             raise ConfigError(
@@ -425,13 +426,11 @@ class RunSession:
     def _fork_nodes(self, spec: str, bus_fd: int | None) -> None:
         import importlib
 
-        import controllers
-
         # Imported once here, before the fork: the children start with them (under
-        # emulation in CI each import costs seconds).
+        # emulation in CI each import costs seconds); the controller's own module came
+        # with the controller built in start().
         for module in ("plant_emulator.node", "controllers.node", "drivers.handshake"):
             importlib.import_module(module)
-        controllers.controller_class(self.scenario.controller_name)
         opts = self.options
         fault = os.environ.get(FAULT_ENV) or None
         inherited = [fd for fd in (bus_fd,) if fd is not None]
@@ -451,6 +450,7 @@ class RunSession:
                 realtime_priority=opts.realtime_priority,
                 node_offset=opts.node_offset,
                 fault=fault,
+                controller=self._controller if node == "controller" else None,
             )
             child = _fork(job, tuple(inherited))
             inherited.append(child.channel.fileno())

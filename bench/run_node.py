@@ -101,6 +101,10 @@ class NodeJob:
         Bench number (frame ids).
     fault : str, optional
         ``NODE:STEP`` of :data:`FAULT_ENV` (tests only).
+    controller : Controller, optional
+        The controller node's law, already built (by the orchestrator, which validates it
+        before any bus exists); None: the child builds it from ``scenario``. The job is
+        only handed to forked children, never pickled.
     """
 
     node: str
@@ -119,6 +123,7 @@ class NodeJob:
     realtime_priority: bool = True
     node_offset: int = 0
     fault: str | None = None
+    controller: Any = None
 
     def __post_init__(self) -> None:
         if self.node not in NODES:
@@ -267,7 +272,7 @@ def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | No
     from bench.simulate import build_controller
     from controllers.node import control_law, controller_node, open_controller_port
 
-    controller = build_controller(job.scenario)
+    controller = job.controller if job.controller is not None else build_controller(job.scenario)
     port = open_controller_port(
         job.bus, clock=job.clock, link=job.link, node_offset=job.node_offset
     )
