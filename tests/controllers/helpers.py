@@ -43,11 +43,15 @@ def scenario_run(scenario: str, *overrides: str) -> tuple[RunResult, dict[str, A
 
 
 def closed_loop(
-    scenario: str, controller: str, params: tuple[tuple[str, Any], ...] = ()
+    scenario: str, controller: str, params: tuple[tuple[str, Any], ...] = (), *overrides: str
 ) -> tuple[RunResult, dict[str, Any]]:
-    """Run (once per session) a scenario with a controller and parameters."""
+    """Run (once per session) a scenario with a controller and parameters.
+
+    ``overrides`` (other config overrides) go before the controller block, so that the
+    :func:`scenario_run` cache key is that of a hand-written ``scenario_run`` call.
+    """
     inner = ", ".join(
         f"{k}: {str(v).lower() if isinstance(v, bool) else v}"
         for k, v in (("name", controller), *params)
     )
-    return scenario_run(scenario, f"controller={{{inner}}}")
+    return scenario_run(scenario, *overrides, f"controller={{{inner}}}")

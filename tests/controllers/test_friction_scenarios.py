@@ -13,7 +13,7 @@ from __future__ import annotations
 import pytest
 
 from bench.compare import dr_tuning
-from tests.controllers.helpers import closed_loop, scenario_run
+from tests.controllers.helpers import closed_loop
 
 TRACKERS = ("ztorque_ff", "mid")
 
@@ -78,11 +78,9 @@ def test_a_known_loop_delay_in_the_lead_holds_c_at_20_ms(name):
     the collar's round trip with the delay in it): the prediction that does not know the
     delay rings on both plateaus; told ``loop_delay_s`` it holds."""
     latency = "link.command.latency_s=0.02"
-    tuned = {**dict(dr_params("paper-c", name)), "prediction_band_hz": 8}
-    controller = ", ".join(f"{k}: {str(v).lower()}" for k, v in tuned.items())
-    blind = scenario_run("paper-c", latency, f"controller={{name: {name}, {controller}}}")[1]
-    told_block = f"controller={{name: {name}, {controller}, loop_delay_s: 0.02}}"
-    told = scenario_run("paper-c", latency, told_block)[1]
+    tuned = tuple({**dict(dr_params("paper-c", name)), "prediction_band_hz": 8}.items())
+    blind = closed_loop("paper-c", name, tuned, latency)[1]
+    told = closed_loop("paper-c", name, (*tuned, ("loop_delay_s", 0.02)), latency)[1]
     blind_rpm = max(w["residual_osc_rpm"] for w in blind["windows"])
     told_rpm = max(w["residual_osc_rpm"] for w in told["windows"])
     assert told_rpm < 5.0 <= blind_rpm, (summary(told), summary(blind))

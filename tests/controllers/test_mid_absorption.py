@@ -15,7 +15,7 @@ import controllers
 from bench.errors import ConfigError
 from controllers.base import Measurement
 from controllers.mid import MAX_ANGLE_LAG_RAD, MIDParams, WaveAbsorber
-from tests.controllers.helpers import closed_loop, scenario_context, scenario_run
+from tests.controllers.helpers import closed_loop, scenario_context
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "top_reflection.py"
 AMPLITUDE_RAD_S = 0.1
@@ -153,8 +153,7 @@ def test_a_long_frictionless_run_stays_quiet():
     """300 s of A: a mode the absorber fed (|R| > 1 somewhere) would grow from rounding
     noise; the torque settles instead (0.012 / 0.004 / 0.0 N·m peak-to-peak over
     100-150 / 150-200 / 250-300 s)."""
-    run, _ = scenario_run("paper-a", "duration_s=300",
-                          "controller={name: mid, wave_absorption: true}")  # fmt: skip
+    run, _ = closed_loop("paper-a", "mid", (("wave_absorption", True),), "duration_s=300")
     t, u = run.t_s, run.tau_motor_nm
     late = [np.ptp(u[(t >= a) & (t < a + 50)]) for a in (100, 150, 250)]
     assert late[2] <= late[1] <= late[0] + 1e-3 and late[2] < 0.01, late

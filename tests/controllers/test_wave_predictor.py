@@ -14,7 +14,7 @@ from controllers.observer import ButterworthLowPass, CharacteristicModel
 from controllers.wave_predictor import TopWavePredictor
 from plant_emulator.model import DrillStringPlant
 from plant_emulator.params import Section, StringParams
-from tests.controllers.helpers import scenario_context, scenario_run
+from tests.controllers.helpers import closed_loop, scenario_context
 from tests.plant.strings import PIPE
 
 PERIOD = 0.01
@@ -124,8 +124,7 @@ def test_the_lead_pays_for_the_hold_the_band_and_a_known_loop_delay():
 def test_a_long_frictionless_run_stays_quiet():
     """300 s of A (the reference is still from 70 s): a mode the predicted band fed
     (|R| > 1 somewhere) would grow from rounding noise; the torque stays put instead."""
-    run, _ = scenario_run("paper-a", "duration_s=300",
-                          "controller={name: ztorque_ff, wave_prediction: true}")  # fmt: skip
+    run, _ = closed_loop("paper-a", "ztorque_ff", (("wave_prediction", True),), "duration_s=300")
     t, u = run.t_s, run.tau_motor_nm
     weight = run.internals["prediction_weight"]
     assert weight[t > 10].min() == 1.0  # in use from early on
