@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import functools
+import importlib.util
 import math
+from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from bench.config import load_scenario
@@ -55,3 +58,13 @@ def closed_loop(
         for k, v in (("name", controller), *params)
     )
     return scenario_run(scenario, *overrides, f"controller={{{inner}}}")
+
+
+@functools.cache
+def top_reflection_script() -> ModuleType:
+    """``scripts/top_reflection.py`` (not a package module), loaded once per session."""
+    path = Path(__file__).resolve().parents[2] / "scripts" / "top_reflection.py"
+    spec = importlib.util.spec_from_file_location("top_reflection", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -4,9 +4,7 @@ band, its limits, and the closed loop it is for (scenario C's first plateau)."""
 from __future__ import annotations
 
 import cmath
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,17 +13,9 @@ import controllers
 from bench.errors import ConfigError
 from controllers.base import Measurement
 from controllers.mid import MAX_ANGLE_LAG_RAD, MIDParams, WaveAbsorber
-from tests.controllers.helpers import closed_loop, scenario_context
+from tests.controllers.helpers import closed_loop, scenario_context, top_reflection_script
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "top_reflection.py"
 AMPLITUDE_RAD_S = 0.1
-
-
-def _reflection_function():
-    spec = importlib.util.spec_from_file_location("top_reflection", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.reflection
 
 
 class ExactFuture:
@@ -81,7 +71,7 @@ def test_in_its_band_the_drive_reflects_like_an_impedance(pipe, gain, frequency_
     """R = 2·k/(1+k)·G − 1 with G the band's response: −(1−k)/(1+k) where G ≈ 1, the
     law ZTorque realises, from a drive that is otherwise the bare inertia (|R| = 1)."""
     context, zeta, inertia = pipe
-    reflection = _reflection_function()
+    reflection = top_reflection_script().reflection
     probe = ExactFuture(context, gain, frequency_hz)
     lead_s = probe.absorber.wave.lead_steps * context.period_s
     r = reflection(lambda: ExactFuture(context, gain, frequency_hz), frequency_hz, zeta,
@@ -97,7 +87,7 @@ def test_below_its_band_the_drive_is_the_bare_inertia(pipe):
     """At 0.05 Hz (the high-pass passes 7 %) R is the free inertia's (ζ − jωI)/(ζ + jωI):
     the plant MID's roots were placed for."""
     context, zeta, inertia = pipe
-    reflection = _reflection_function()
+    reflection = top_reflection_script().reflection
     frequency_hz = 0.05
     r = reflection(lambda: ExactFuture(context, 1.0, frequency_hz), frequency_hz, zeta,
                    inertia, context.period_s, AMPLITUDE_RAD_S)  # fmt: skip

@@ -5,9 +5,7 @@ frequency, and a free top drive (no control torque) is a pure inertia,
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 
@@ -15,15 +13,7 @@ import controllers
 from bench.config import load_scenario
 from controllers.base import ControlContext
 from controllers.reference import ReferenceSchedule
-
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "top_reflection.py"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("top_reflection", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.controllers.helpers import top_reflection_script
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +21,7 @@ def setup():
     sc = load_scenario("paper-c")
     ctx = ControlContext(sc.string, ReferenceSchedule([]), 1e12, sc.control_period_s)
     zeta = sc.string.sections[0].impedance_nms
-    return _script(), ctx, zeta, sc.string.top_drive_inertia_kgm2, sc.control_period_s
+    return top_reflection_script(), ctx, zeta, sc.string.top_drive_inertia_kgm2, sc.control_period_s
 
 
 @pytest.mark.parametrize("k", [0.0, 0.5, 1.0])
@@ -61,15 +51,15 @@ def test_free_inertia_matches_its_impedance(setup, f_hz):
 
 
 def test_cli_prints_the_worst_frequency(capsys):
-    assert _script().main(["stiff_pi"]) == 0
+    assert top_reflection_script().main(["stiff_pi"]) == 0
     out = capsys.readouterr().out
     assert "max |R| = " in out and out.count("|R| = ") == 18
 
 
 def test_cli_errors_are_one_line_and_exit_2(capsys):
-    assert _script().main(["nope"]) == 2
+    assert top_reflection_script().main(["nope"]) == 2
     err = capsys.readouterr().err
     assert "unknown controller 'nope'" in err and len(err.strip().splitlines()) == 1
     with pytest.raises(SystemExit) as exited:
-        _script().main(["ztorque", "--period-s", "0"])
+        top_reflection_script().main(["ztorque", "--period-s", "0"])
     assert exited.value.code == 2
