@@ -14,7 +14,7 @@ from bench.errors import BusError, ConfigError, UnknownNameError
 from drivers import bus as bus_mod
 from drivers.bus import VCAN_SETUP, BusSession, BusSpec, choose_auto, open_bus, socketcan_status
 from drivers.remote_server import RemoteServerProcess, RemoteServerThread, check_loopback
-from tests.recording.helpers import listening_sockets
+from tests.proctable import listening_sockets
 
 
 @pytest.mark.parametrize(

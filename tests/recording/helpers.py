@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
-import socket
 from collections import defaultdict
 from pathlib import Path
 
@@ -104,32 +102,3 @@ def rerun_rows(store, entity: str, component: str = "Scalars:scalars") -> tuple[
         values += batch.column(component).to_pylist()
     order = np.argsort(times, kind="stable")
     return np.asarray(times)[order], [values[i] for i in order]
-
-
-def listening_sockets(pid: int) -> list[tuple[str, int]]:
-    """(address, port) of every TCP socket in LISTEN state that process ``pid`` holds."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    out = []
-    for table, family in (("/proc/net/tcp", socket.AF_INET), ("/proc/net/tcp6", socket.AF_INET6)):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            fields = line.split()
-            local, state, inode = fields[1], fields[3], fields[9]
-            if state != "0A" or inode not in inodes:  # 0A: TCP_LISTEN
-                continue
-            addr_hex, port_hex = local.split(":")
-            raw = bytes.fromhex(addr_hex)
-            # /proc prints the address as host-order 32-bit words
-            words = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))
-            out.append((socket.inet_ntop(family, words), int(port_hex, 16)))
-    return out

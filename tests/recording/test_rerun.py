@@ -15,7 +15,8 @@ from bench.errors import ConfigError
 from bench.recording import Recorder, RunInfo, simulation_observer
 from bench.rerun_sink import RerunError, RerunSink
 from bench.simulate import simulate
-from tests.recording.helpers import listening_sockets, rerun_rows
+from tests.proctable import listening_sockets
+from tests.recording.helpers import rerun_rows
 
 RPM = 60 / (2 * math.pi)
 

@@ -12,7 +12,8 @@ import pytest
 from bench.cli import main
 from bench.logread import open_log
 from bench.recording import TOPICS
-from tests.recording.helpers import listening_sockets, rerun_rows
+from tests.proctable import listening_sockets
+from tests.recording.helpers import rerun_rows
 
 RPM = 60 / (2 * math.pi)
 
