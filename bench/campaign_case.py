@@ -577,6 +577,15 @@ def _child(spec: CaseSpec, out_dir: Path | None, write_fd: int) -> int:
     return 0
 
 
+def _child_modules(spec: CaseSpec) -> tuple[str, ...]:
+    """What a case child imports to run ``spec``: the in-process nodes and the metrics
+    (:func:`_run_virtual`), the MCAP writer when it records, the HIL orchestrator else."""
+    if not spec.in_process:
+        return ("bench.metrics", "bench.run")
+    record = ("bench.recording",) if spec.record else ()
+    return ("bench.metrics", "plant_emulator.node", "controllers.node", *record)
+
+
 class CaseProcess:
     """A case in a forked child, watched without blocking (the executors' unit of work).
 
@@ -609,9 +618,10 @@ class CaseProcess:
 
     def start(self) -> CaseProcess:
         """Fork the child."""
-        # The children inherit what the parent has imported: load the closed loop's modules
-        # (controllers, scipy: the bulk of a case's imports) once here, not in every case.
-        importlib.import_module("bench.metrics")
+        # The children inherit what the parent has imported: load the case's modules once
+        # here, not in every case.
+        for module in _child_modules(self.spec):
+            importlib.import_module(module)
         pid, read_fd = fork_with_pipe(lambda write_fd: _child(self.spec, self.out_dir, write_fd))
         self.pid, self.fd = pid, read_fd
         os.set_blocking(read_fd, False)
