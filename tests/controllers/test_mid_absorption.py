@@ -13,7 +13,7 @@ import controllers
 from bench.errors import ConfigError
 from controllers.base import Measurement
 from controllers.mid import MAX_ANGLE_LAG_RAD, MIDParams, WaveAbsorber
-from tests.controllers.helpers import closed_loop, scenario_context, top_reflection_script
+from tests.controllers.helpers import RPM, closed_loop, scenario_context, top_reflection_script
 
 AMPLITUDE_RAD_S = 0.1
 
@@ -134,7 +134,7 @@ def test_the_planned_waves_are_not_absorbed():
     plain, plain_metrics = closed_loop("paper-a", "mid")
     run, metrics = closed_loop("paper-a", "mid", (("wave_absorption", True),))
     assert np.abs(run.internals["absorption_nm"]).max() > 0.0  # it did run
-    gap_rpm = np.abs(run.omega_dh_rad_s - plain.omega_dh_rad_s).max() * 60 / (2 * math.pi)
+    gap_rpm = np.abs(run.omega_dh_rad_s - plain.omega_dh_rad_s).max() * RPM
     assert gap_rpm < 0.3, gap_rpm
     assert metrics["rmse_rpm"] < plain_metrics["rmse_rpm"] + 0.05, (metrics, plain_metrics)
 

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from bench.config import load_scenario
 from bench.errors import ConfigError
-from bench.simulate import build_context
 from controllers.mid import MID, MIDParams
 from controllers.observer import DownholeObserver
-from tests.controllers.helpers import scenario_run
+from tests.controllers.helpers import scenario_context, scenario_run
 
 NOISE_RAD_S = 0.001  # seeded, ≈ 0.01 rpm on ω_TD
 
@@ -29,7 +27,7 @@ def test_output_feedback_mid_tracks_scenario_a(noise):
 
 
 def test_output_feedback_mid_uses_the_observer_and_needs_no_truth():
-    ctx = build_context(load_scenario("paper-a"))
+    ctx = scenario_context("paper-a")
     law = MID(MIDParams(output_feedback=True, noise_rad_s=NOISE_RAD_S), ctx)
     assert isinstance(law._source, DownholeObserver)
     assert law._source._noise == NOISE_RAD_S
@@ -40,7 +38,7 @@ def test_output_feedback_mid_uses_the_observer_and_needs_no_truth():
 
 def test_output_feedback_mid_with_the_truth_disturbance_keeps_the_truth_speed():
     # the truth d̂ removes its viscous part with ω_DH, so that source needs it as well
-    ctx = build_context(load_scenario("paper-b"))
+    ctx = scenario_context("paper-b")
     params = MIDParams(output_feedback=True, disturbance_rejection=True, disturbance_source="truth")
     law = MID(params, ctx)
     assert {"omega_dh", "disturbance"} <= law.requires

@@ -15,11 +15,9 @@ from controllers.wave_predictor import TopWavePredictor
 from plant_emulator.model import DrillStringPlant
 from plant_emulator.params import Section, StringParams
 from tests.controllers.helpers import closed_loop, scenario_context
-from tests.plant.strings import PIPE
+from tests.plant.strings import COLLAR, PIPE
 
 PERIOD = 0.01
-COLLAR = {"area_m2": 0.0229, "polar_moment_m4": 1.49e-4, "shear_modulus_pa": 6.7e10,
-          "density_kg_m3": 7850.0}  # fmt: skip
 #: Pipe and collar of Table 1, lossless: the predictor's model is then exact.
 STRING = StringParams((Section(1370.0, **PIPE), Section(130.0, **COLLAR)), 2900.0, 152.9, 0.0)
 
