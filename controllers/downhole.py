@@ -10,13 +10,12 @@ time late, which suits MID (its law needs ω_DH one transport time back anyway).
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol
 
 from controllers.base import ControlContext, Measurement
 from controllers.observer import DownholeObserver
 
 
-@runtime_checkable
 class DownholeSpeedSource(Protocol):
     """Supplies ω_DH to a law.
 

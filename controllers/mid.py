@@ -59,6 +59,7 @@ from controllers.base import (
 )
 from controllers.downhole import downhole_source
 from controllers.mid_design import MIDGains, design_mid
+from controllers.observer import ButterworthLowPass
 from controllers.transfer import ShiftedSum, StringTransfer
 from controllers.wave_predictor import PredictedWave
 
@@ -193,13 +194,12 @@ class WaveAbsorber:
         self._inertia = context.string.top_drive_inertia_kgm2
         self._limit_nm = context.torque_limit_nm
         self._ratio = params.absorption_gain / (1.0 + params.absorption_gain)
-        self._hp_rad_s = 2 * math.pi * params.absorption_highpass_hz
-        self._hp_gain = 1.0 - math.exp(-self._hp_rad_s * period)
+        # the high-pass as x − LP(x)
+        self._highpass_lp = ButterworthLowPass(1, params.absorption_highpass_hz, period)
         bandwidth = params.absorption_bandwidth_rad_s
         self._kp_nms = self._inertia * bandwidth
         self._ki_nm = self._inertia * bandwidth**2 / 10  # as ZTorque's speed loop
         # explicit state
-        self._lp_rad_s = 0.0  # low-passed band output (the high-pass is x − LP(x)), rad/s
         self._omega_v_rad_s = 0.0  # the bare inertia's speed under the law's torque, rad/s
         self._integral_rad = 0.0  # ∫(target − ω_TD) dt, rad (bounded)
 
@@ -239,9 +239,8 @@ class WaveAbsorber:
         beta = wave.push(meas)
         weight = wave.weight(t_s, holding)
         y, y_rate = wave.band.step(beta + wave.increment(weight) - planned_beta_rad_s)
-        band = y - self._lp_rad_s
-        band_rate = y_rate - self._hp_rad_s * band
-        self._lp_rad_s += self._hp_gain * (y - self._lp_rad_s)
+        low, low_rate = self._highpass_lp.step(y)
+        band, band_rate = y - low, y_rate - low_rate
         if weight == 0.0:
             self._omega_v_rad_s = meas.omega_td_rad_s
             self._integral_rad = 0.0
@@ -324,9 +323,13 @@ class MID(Controller):
         self._absorber: WaveAbsorber | None = None
         if params.wave_absorption:
             self._absorber = WaveAbsorber(context, params, switching=self.mode is not Mode.OFF)
-            self._absorber_lead_s = self._absorber.wave.lead_steps * period
-            self._top_plan = ShiftedSum((transfer.omega_td, transfer.tau_td))
-            self._zeta = string.sections[0].impedance_nms
+            # the plan's β = ω − τ/ζ at the top, L periods ahead (not in _plan: its
+            # advance is the feedforward's, which times the switching mode's break)
+            planned_beta = transfer.omega_td - transfer.tau_td.scaled(
+                1.0 / string.sections[0].impedance_nms
+            )
+            lead_s = self._absorber.wave.lead_steps * period
+            self._planned_beta = ShiftedSum((planned_beta.shifted(lead_s),))
 
     @property
     def requires(self) -> frozenset[str]:
@@ -392,10 +395,7 @@ class MID(Controller):
         if self._absorber is not None:
             # what the bare drive would get: the base class adds d̂ to the law in mode 2
             commanded = law + (0.0 if self.holding else self.disturbance_estimate_nm)
-            planned_beta = 0.0
-            if self.params.feedforward:
-                omega, tau = self._top_plan(ref, t_s + self._absorber_lead_s)
-                planned_beta = omega - tau / self._zeta
+            planned_beta = self._planned_beta(ref, t_s)[0] if self.params.feedforward else 0.0
             absorption = self._absorber.step(
                 meas, t_s, commanded, planned_beta, holding=self.holding
             )

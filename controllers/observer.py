@@ -436,7 +436,7 @@ class ButterworthLowPass:
         Sample period h, s.
     """
 
-    __slots__ = ("_a", "_ad", "_b", "_bd", "_c", "_x", "group_delay_s")
+    __slots__ = ("_ad", "_bd", "_c", "_ca", "_cb", "_x", "group_delay_s")
 
     def __init__(self, order: int, cutoff_hz: float, period_s: float) -> None:
         if not (math.isfinite(cutoff_hz) and cutoff_hz > 0) or order < 1:
@@ -455,7 +455,8 @@ class ButterworthLowPass:
         aug[:order, :order] = a * period_s
         aug[:order, order] = b * period_s
         e = _expm(aug)
-        self._a, self._b, self._c = a, b, c
+        self._c = c
+        self._ca, self._cb = c @ a, float(c @ b)  # the rate, ẏ = c·(A·x + b·u)
         self._ad, self._bd = e[:order, :order], e[:order, order]
         self._x = np.zeros(order)
         #: Group delay at DC, s (den[-2]/den[-1]: the numerator is a constant).
@@ -465,7 +466,7 @@ class ButterworthLowPass:
         """Feed this period's input; the output and its time derivative at this step."""
         state = self._x
         y = float(self._c @ state)
-        rate = float(self._c @ (self._a @ state + self._b * x))
+        rate = float(self._ca @ state) + self._cb * x
         self._x = self._ad @ state + self._bd * x
         return y, rate
 

@@ -24,9 +24,10 @@ notation of :mod:`controllers.observer`) uses what the top measures every period
 Everything above is linear in the recorded samples, so the predicted increment
 ``β(k + L) − β(k)`` is a fixed linear combination of a few of them: it is computed
 once at construction, by running the formulas on unit vectors (as
-:class:`controllers.observer.LinearPredictor` does), and costs one short dot product
-per step.  Constant sources (the side friction of a sliding string, the damping's
-mean) shift the reconstructed states by constants that cancel in the increment.
+:class:`controllers.observer.LinearPredictor` does), and costs two dot products over
+the recorded window per step (~25 of its weights are non-zero).  Constant sources (the
+side friction of a sliding string, the damping's mean) shift the reconstructed states by
+constants that cancel in the increment.
 
 Validity: while the whole string slides (or without friction), and once the history it
 reads (about ``2·t_tot + L``) postdates any stuck phase.  Reads between samples are
@@ -43,7 +44,7 @@ import numpy as np
 
 from bench.errors import ConfigError
 from controllers.base import ControlContext, Measurement
-from controllers.observer import ButterworthLowPass, CharacteristicModel
+from controllers.observer import ButterworthLowPass, CharacteristicModel, History
 
 #: Order of the Butterworth band behind the wave prediction.
 PREDICTION_BAND_ORDER = 4
@@ -91,9 +92,8 @@ class TopWavePredictor:
         #: Weights of the α and β windows (oldest first), read-only.
         self.weights = weights.reshape(2, self.window)
         self.weights.setflags(write=False)
-        # both invariants, each written twice so the window is one contiguous slice
-        self._buf = np.zeros((2, 2 * self.window))
-        self._newest = -1
+        self._alpha = History(self.window)
+        self._beta = History(self.window)
 
     @property
     def taps(self) -> int:
@@ -103,21 +103,20 @@ class TopWavePredictor:
     @property
     def ready(self) -> bool:
         """A whole window has been recorded."""
-        return self._newest >= self.window - 1
+        return self._beta.newest >= self.window - 1
 
     def push(self, alpha_top: float, beta_top: float) -> None:
         """Record this period's launched and incident invariants at the top, rad/s."""
-        self._newest += 1
-        pos = self._newest % self.window
-        self._buf[:, pos] = self._buf[:, pos + self.window] = (alpha_top, beta_top)
+        self._alpha.push(alpha_top)
+        self._beta.push(beta_top)
 
     def increment(self) -> float:
         """``β(k + L) − β(k)``, rad/s, for the newest recorded step k (0 until :attr:`ready`)."""
         if not self.ready:
             return 0.0
-        start = (self._newest + 1) % self.window
-        recent = self._buf[:, start : start + self.window]
-        return float(np.vdot(self.weights, recent))
+        k, n = self._beta.newest, self.window
+        alpha, beta = self._alpha.window(k, n), self._beta.window(k, n)
+        return float(self.weights[0] @ alpha + self.weights[1] @ beta)
 
 
 class PredictedWave:

@@ -86,6 +86,7 @@ from dataclasses import dataclass
 
 from bench.errors import ConfigError
 from controllers.base import ControlContext, Controller, ControllerParams, Measurement, Mode
+from controllers.observer import ButterworthLowPass
 from controllers.transfer import ShiftedSum, StringTransfer, first_torsional_frequency_rad_s
 from controllers.wave_predictor import PredictedWave
 
@@ -204,13 +205,12 @@ class ZTorque(Controller):
             else params.speed_ki_nm
         )
         self._k = params.impedance_gain
-        if params.absorption_hz > 0:
-            self._band_s = 1.0 / (2 * math.pi * params.absorption_hz)
-            self._band_gain = 1.0 - math.exp(-context.period_s / self._band_s)
-        else:
-            self._band_s = 0.0
-            self._band_gain = 1.0
-        self._dbeta_band = 0.0  # band-limited β deviation, rad/s
+        # the absorption band on the β deviation (None: broadband)
+        self._band = (
+            ButterworthLowPass(1, params.absorption_hz, context.period_s)
+            if params.absorption_hz > 0
+            else None
+        )
         self._wave: PredictedWave | None = None
         if params.wave_prediction:
             self._wave = PredictedWave(
@@ -220,11 +220,17 @@ class ZTorque(Controller):
                 option="wave_prediction",
                 loop_delay_s=params.loop_delay_s,
             )
-            self.prediction_lead_steps = self._wave.lead_steps
         # explicit state
         self._lp_nm = 0.0  # low-passed torque deviation, N·m
         self._dbeta_prev: float | None = None  # previous deviation β_e − ω_sp, rad/s
         self._integral_rad = 0.0  # ∫(ω* − ω_TD) dt, rad
+
+    @property
+    def prediction_lead_steps(self) -> float:
+        """L of the wave prediction, control periods (needs ``wave_prediction``)."""
+        if self._wave is None:
+            raise AttributeError("prediction_lead_steps: wave_prediction is off")
+        return self._wave.lead_steps
 
     def _plan(self, t_s: float) -> Plan:
         """Plain ZTorque: the reference itself as set-point, TD inertia feedforward only."""
@@ -257,10 +263,8 @@ class ZTorque(Controller):
         hp = deviation - self._lp_nm
         dbeta = meas.omega_td_rad_s - hp / self._zeta - plan.omega_rad_s
         ratio = self._k / (1.0 + self._k)
-        if self._band_s > 0:
-            band = self._dbeta_band
-            dbeta_rate = (dbeta - band) / self._band_s
-            self._dbeta_band = band + self._band_gain * (dbeta - band)
+        if self._band is not None:
+            band, dbeta_rate = self._band.step(dbeta)
         else:
             band = dbeta
             dbeta_rate = 0.0 if self._dbeta_prev is None else (dbeta - self._dbeta_prev) / dt

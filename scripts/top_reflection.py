@@ -15,14 +15,14 @@ Pure numbers, no plant, no bus: a few seconds per controller.
 from __future__ import annotations
 
 import argparse
+import cmath
 import math
 import sys
 
 import numpy as np
-import yaml
 
 import controllers
-from bench.config import load_scenario
+from bench.config import apply_override, load_scenario
 from bench.errors import BenchError
 from bench.simulate import build_context
 from controllers.base import ControlContext, Measurement
@@ -50,20 +50,20 @@ def reflection(
     two_pi_f = 2.0 * math.pi * frequency_hz
     for k in range(steps):
         t = k * period_s
-        beta = amplitude_rad_s * math.sin(two_pi_f * t)
-        u = ctrl.step(Measurement(omega, zeta_nms * (omega - beta), 0.0, 0.0, 0.0), t)
+        record = t > duration_s / 2
+        b0 = amplitude_rad_s * math.sin(two_pi_f * t)
+        u = ctrl.step(Measurement(omega, zeta_nms * (omega - b0), 0.0, 0.0, 0.0), t)
         for j in range(SUBSTEPS):
-            b0 = amplitude_rad_s * math.sin(two_pi_f * (t + j * h))
-            b1 = amplitude_rad_s * math.sin(two_pi_f * (t + (j + 1) * h))
+            t1 = t + (j + 1) * h
+            b1 = amplitude_rad_s * math.sin(two_pi_f * t1)
             k1 = (u - zeta_nms * (omega - b0)) / inertia_kgm2
             k2 = (u - zeta_nms * (omega + h * k1 - b1)) / inertia_kgm2
             omega += 0.5 * h * (k1 + k2)
-            if t > duration_s / 2:
-                phasor = complex(
-                    math.cos(two_pi_f * (t + (j + 1) * h)), -math.sin(two_pi_f * (t + (j + 1) * h))
-                )
+            if record:
+                phasor = cmath.exp(-1j * two_pi_f * t1)
                 num += (2.0 * omega - b1) * phasor
                 den += b1 * phasor
+            b0 = b1
         if not math.isfinite(omega):
             return complex("nan")
     return num / den
@@ -93,12 +93,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     scenario = load_scenario(args.scenario)
-    params = {}
+    params: dict = {}
     for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            parser.error(f"--set {item!r}: expected PARAM=VALUE")
-        params[key.strip()] = yaml.safe_load(value)
+        apply_override(params, item, "--set")
     if args.period_s is not None and not args.period_s > 0:
         parser.error(f"--period-s must be > 0, got {args.period_s!r}")
     base = build_context(scenario)
