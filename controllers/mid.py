@@ -209,8 +209,6 @@ class WaveAbsorber:
         t_s: float,
         law_nm: float,
         planned_beta_rad_s: float,
-        *,
-        holding: bool,
     ) -> float:
         """The torque to add to the law's command for this period.
 
@@ -223,12 +221,10 @@ class WaveAbsorber:
         law_nm : float
             The law's command, d̂ included, N·m: what drives ω_v.  During a release hold
             and in mode 1 the base class commands something else, but the weight is 0
-            there and ω_v is reset to ω_TD at every such step.
+            until the hold has ended and ω_v is reset to ω_TD at every such step.
         planned_beta_rad_s : float
             The upgoing wave the feedforward's plan expects at the top L periods ahead,
             rad/s: the waves it launches on purpose are not absorbed.
-        holding : bool
-            A release hold is on (no absorption).
 
         Returns
         -------
@@ -237,7 +233,7 @@ class WaveAbsorber:
         """
         wave = self.wave
         beta = wave.push(meas)
-        weight = wave.weight(t_s, holding)
+        weight = wave.weight(t_s)
         y, y_rate = wave.band.step(beta + wave.increment(weight) - planned_beta_rad_s)
         low, low_rate = self._highpass_lp.step(y)
         band, band_rate = y - low, y_rate - low_rate
@@ -394,11 +390,9 @@ class MID(Controller):
         )
         if self._absorber is not None:
             # what the bare drive would get: the base class adds d̂ to the law in mode 2
-            commanded = law + (0.0 if self.holding else self.disturbance_estimate_nm)
+            commanded = law + self.disturbance_estimate_nm
             planned_beta = self._planned_beta(ref, t_s)[0] if self.params.feedforward else 0.0
-            absorption = self._absorber.step(
-                meas, t_s, commanded, planned_beta, holding=self.holding
-            )
+            absorption = self._absorber.step(meas, t_s, commanded, planned_beta)
             self._record(absorption_nm=absorption)
             law += absorption
         return law

@@ -197,9 +197,10 @@ class PredictedWave:
         self.predictor.push(2.0 * meas.omega_td_rad_s - beta, beta)
         return beta
 
-    def weight(self, t_s: float, holding: bool) -> float:
-        """0 → 1: the share of the prediction a law uses now (0 during a release hold)."""
-        if holding or not self.predictor.ready:
+    def weight(self, t_s: float) -> float:
+        """0 → 1: the share of the prediction a law uses now (0 until :meth:`released`
+        schedules it, which the base class calls when a release hold ends)."""
+        if not self.predictor.ready:
             return 0.0
         return min(max((t_s - self.from_s) / PREDICTION_BLEND_S, 0.0), 1.0)
 

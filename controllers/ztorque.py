@@ -299,7 +299,7 @@ class ZTorque(Controller):
         """The band (and its rate) blended towards the steep band of the predicted β."""
         wave = self._wave
         wave.push(meas)
-        weight = wave.weight(t_s, self.holding)
+        weight = wave.weight(t_s)
         increment = wave.increment(weight)
         steep, steep_rate = wave.band.step(dbeta + increment)
         self._record(wave_increment_rad_s=increment, prediction_weight=weight)

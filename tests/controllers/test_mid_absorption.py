@@ -45,7 +45,7 @@ class ExactFuture:
 
     def step(self, meas: Measurement, t_s: float) -> float:
         self._t_s = t_s
-        return self.absorber.step(meas, t_s, 0.0, 0.0, holding=False)
+        return self.absorber.step(meas, t_s, 0.0, 0.0)
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +106,7 @@ def test_a_drive_that_cannot_follow_winds_its_integral_up_to_the_bound_only(pipe
     absorber.wave.increment = lambda weight: 0.0  # no incident wave: B stays 0
     stalled = Measurement(0.0, 0.0, 0.0, 0.0, 0.0)
     law_nm, h = 10_000.0, context.period_s
-    torques = [absorber.step(stalled, k * h, law_nm, 0.0, holding=False) for k in range(3000)]
+    torques = [absorber.step(stalled, k * h, law_nm, 0.0) for k in range(3000)]
     assert absorber._integral_rad == MAX_ANGLE_LAG_RAD
     # ω_v has run on open-loop since the blend began: the torque is kp·Δω + ki·bound
     gap = absorber._omega_v_rad_s - law_nm * h / inertia  # ω_v before the last step
