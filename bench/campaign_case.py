@@ -413,9 +413,8 @@ def _run_virtual(
 
     from bench.metrics import compute_metrics
     from bench.simulate import build_controller
-    from controllers.node import control_law, needs_truth, open_controller_port
-    from drivers.handshake import ControllerConfig, ControllerRole
-    from drivers.runtime import NodeLoop, run_in_process
+    from controllers.node import TimedLaw, control_law, controller_node, open_controller_port
+    from drivers.runtime import run_in_process
     from plant_emulator.node import (
         config_from_scenario,
         open_plant_port,
@@ -451,7 +450,7 @@ def _run_virtual(
             buses.append(can.Bus(interface="virtual", channel=channel))
         plant = plant_from_scenario(scenario)
         controller = build_controller(scenario)
-        law = control_law(controller)
+        law = TimedLaw(control_law(controller))
         pport = open_plant_port(
             buses[0],
             clock="lockstep",
@@ -462,13 +461,6 @@ def _run_virtual(
         cport = open_controller_port(
             buses[1], clock="lockstep", link=scenario.link, node_offset=spec.node_offset
         )
-        timing = [0]
-
-        def timed_law(frame: Any) -> float:
-            t0 = time.perf_counter_ns()
-            u = law(frame)
-            timing[0] = time.perf_counter_ns() - t0
-            return u
 
         def on_plant(r: Any) -> None:
             if r.step == 0:
@@ -476,15 +468,12 @@ def _run_virtual(
             rows.on_plant(r, plant)
 
         def on_controller(m: Any, torque: float) -> None:
-            rows.on_controller(m, torque, controller.internals(), timing[0])
+            rows.on_controller(m, torque, controller.internals(), law.last_ns)
 
         cfg = config_from_scenario(scenario, steps=steps, start="now")
-        ctrl_cfg = ControllerConfig(
-            period_s=period, clock="lockstep", needs_truth=needs_truth(controller)
-        )
         loops = [
             plant_node(pport, plant, cfg, on_step=on_plant),
-            NodeLoop(ControllerRole(cport, timed_law, ctrl_cfg, on_controller)),
+            controller_node(cport, controller, clock="lockstep", on_step=on_controller, law=law),
         ]
         run_in_process(loops)
         result = rows.result(scenario)

@@ -270,7 +270,7 @@ def _plant_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | None) -
 
 def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | None) -> Any:
     from bench.simulate import build_controller
-    from controllers.node import control_law, controller_node, open_controller_port
+    from controllers.node import TimedLaw, control_law, controller_node, open_controller_port
 
     controller = job.controller if job.controller is not None else build_controller(job.scenario)
     port = open_controller_port(
@@ -278,14 +278,7 @@ def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | No
     )
     batch = _Batcher(writer, job)
     names: tuple[str, ...] | None = None
-    law = control_law(controller)
-    timing = {"ns": 0}
-
-    def timed_law(frame: Any) -> float:
-        t0 = time.perf_counter_ns()
-        u = law(frame)
-        timing["ns"] = time.perf_counter_ns() - t0
-        return u
+    law = TimedLaw(control_law(controller))
 
     def on_step(m: Any, torque: float) -> None:
         nonlocal names
@@ -305,7 +298,7 @@ def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | No
             m.omega_dh_rad_s,
             m.disturbance_nm,
             torque,
-            timing["ns"],
+            law.last_ns,
             m.received_ns,
             *values,
         )
@@ -319,7 +312,7 @@ def _controller_loop(job: NodeJob, writer: SideChannelWriter, fault_at: int | No
         handshake_timeout_s=job.handshake_timeout_s,
         on_step=on_step,
         supervisor_timeout_s=job.supervisor_timeout_s,
-        law=timed_law,
+        law=law,
     )
     with port:
         try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -47,6 +48,30 @@ def control_law(controller: Controller) -> ControlLaw:
         return controller.step(meas, frame.t_s)
 
     return law
+
+
+class TimedLaw:
+    """``law`` timed: each call's compute time, ns, is :attr:`last_ns` after it.
+
+    Examples
+    --------
+    >>> law = TimedLaw(lambda frame: 0.0)
+    >>> law(None), law.last_ns >= 0
+    (0.0, True)
+    """
+
+    __slots__ = ("last_ns", "law")
+
+    def __init__(self, law: ControlLaw) -> None:
+        self.law = law
+        self.last_ns = 0
+
+    def __call__(self, frame: MeasurementFrame) -> float:
+        law = self.law
+        t0 = time.perf_counter_ns()
+        u = law(frame)
+        self.last_ns = time.perf_counter_ns() - t0
+        return u
 
 
 def controller_node(
