@@ -421,12 +421,6 @@ def _dr_mode(value: Any, label: str, where: str) -> str:
     return str(value)
 
 
-def _optional_number(r: _Reader, name: str, *, positive: bool = False) -> float | None:
-    """``r.number`` for a key that may be left out (``None`` then, not an error)."""
-    r.used.add(name)
-    return r.number(name, positive=positive) if r.has(name) else None
-
-
 def _defaults(r: _Reader, label: str) -> RunDefaults:
     clock = r.text("clock", "lockstep")
     if clock not in CLOCKS:
@@ -436,8 +430,8 @@ def _defaults(r: _Reader, label: str) -> RunDefaults:
         check_bus(bus, clock)
     except ConfigError as err:
         raise r.error(str(err), r.path("bus")) from err
-    period = _optional_number(r, "control_period_ms", positive=True)
-    duration = _optional_number(r, "duration_s", positive=True)
+    period = r.optional_number("control_period_ms", positive=True)
+    duration = r.optional_number("duration_s", positive=True)
     timeout = r.number("timeout_s", 600.0, positive=True)
     profile = r.number("profile_hz", 10.0, non_negative=True)
     dr = _dr_mode(r.raw("disturbance_rejection", "off"), label, r.path("disturbance_rejection"))
@@ -477,8 +471,8 @@ def _criteria(value: Any, label: str, where: str) -> dict[str, Criterion | None]
             out[metric] = None
             continue
         r = _Reader(bounds, label, here)
-        hi = _optional_number(r, "max")
-        lo = _optional_number(r, "min")
+        hi = r.optional_number("max")
+        lo = r.optional_number("min")
         r.finish()
         if hi is None and lo is None:
             raise r.error("give max, min or both")

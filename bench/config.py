@@ -222,6 +222,12 @@ class _Reader:
             raise self.error(f"must be >= 0, got {value!r}", self.path(name))
         return float(value)
 
+    def optional_number(self, name: str, **checks: bool) -> float | None:
+        """:meth:`number` for a key that may be left out: ``None`` then (an explicit
+        null is still an error); the key is listed among the valid ones either way."""
+        self.used.add(name)
+        return self.number(name, **checks) if self.has(name) else None
+
     def integer(self, name: str, default: Any = ..., *, minimum: int | None = None) -> int:
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, int):
@@ -258,8 +264,7 @@ def _section(data: Any, label: str, key: str) -> Section:
         name: r.number(name, positive=True)
         for name in ("length_m", "area_m2", "polar_moment_m4", "shear_modulus_pa", "density_kg_m3")
     }
-    outer = r.number("outer_radius_m", None, positive=True) if r.has("outer_radius_m") else None
-    r.used.add("outer_radius_m")  # optional: listed among the valid keys
+    outer = r.optional_number("outer_radius_m", positive=True)
     r.finish()
     try:
         return Section(**values, outer_radius_m=outer)
