@@ -476,29 +476,28 @@ def heatmap_figures(
             )
             if not panels:
                 continue
-            figures[(scenario, spec)] = _heatmap(plt, here, spec, scenario, xs, ys, panels, out)
+            groups = {name: by_panel[name] for name in panels}
+            figures[(scenario, spec)] = _heatmap(plt, groups, spec, scenario, xs, ys, out)
     return figures
 
 
 def _heatmap(
     plt: Any,
-    runs: Sequence[ReportRun],
+    groups: Mapping[Any, Sequence[ReportRun]],
     spec: HeatmapSpec,
     scenario: str,
     xs: list,
     ys: list,
-    panels: list,
     out: Path,
 ) -> Path:
-    """Draw one heat map: a panel per ``panels`` value, ``spec.metric`` over xs × ys."""
+    """Draw one heat map: a panel per ``groups`` key (its runs), ``spec.metric`` over xs × ys."""
+    panels = list(groups)
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels) + 1.2, 3.8), squeeze=False)
     grids = {}
-    for name in panels:
+    for name, group in groups.items():
         grid = np.full((len(ys), len(xs)), np.nan)
         failed = np.zeros_like(grid, dtype=bool)
-        for r in runs:
-            if _axis_value(r, spec.panel) != name:
-                continue
+        for r in group:
             i, j = ys.index(_axis_value(r, spec.y)), xs.index(_axis_value(r, spec.x))
             v = r.metrics.get(spec.metric, math.nan)  # missing: no metrics (an error)
             grid[i, j] = math.inf if v is None else float(v)  # None: never (settled …)
