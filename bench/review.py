@@ -43,9 +43,8 @@ from bench.rerun_sink import (
     profile_axis,
     time_indexes,
 )
+from bench.review_cmd import METHODS
 from bench.units import RPM_PER_RAD_S as _RPM
-
-METHODS = ("columns", "mcap")
 
 _INTERNAL_FIXED = ("sim_time_ns", "step", "compute_ns", "extra")
 

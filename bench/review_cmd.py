@@ -16,6 +16,11 @@ from pathlib import Path
 
 from bench.errors import ConfigError
 
+#: How ``drillbench review`` converts a log (:func:`bench.review.review`'s ``method``);
+#: defined here, not in :mod:`bench.review`, which loads pyarrow, cantools and protobuf:
+#: the CLI's choices must not cost that at every drillbench start-up.
+METHODS = ("columns", "mcap")
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``drillbench review``."""
@@ -29,9 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--method",
-        # bench.review.METHODS, spelt out: importing bench.review here would load pyarrow,
-        # cantools and protobuf at every drillbench start-up
-        choices=("columns", "mcap"),
+        choices=METHODS,
         default="columns",
         help="columns: read in Python, send batched columns (default); mcap: Rerun's MCAP "
         "loader with lenses mapping the fields to the series",
