@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 from bench.errors import BenchError, HandshakeTimeoutError
 from drivers.clocks import frozen_gc
 from drivers.codec import DecodedFrame
+from drivers.link import seconds_to_ns
 from drivers.port import Port
 
 logger = logging.getLogger(__name__)
@@ -138,9 +139,9 @@ class NodeLoop:
     ) -> None:
         self.role = role
         self.port = role.port
-        self.heartbeat_ns = round(heartbeat_s * NS_PER_S)
+        self.heartbeat_ns = seconds_to_ns(heartbeat_s)
         self.supervisor_timeout_ns = (
-            None if supervisor_timeout_s is None else round(supervisor_timeout_s * NS_PER_S)
+            None if supervisor_timeout_s is None else seconds_to_ns(supervisor_timeout_s)
         )
         self.freeze_gc = role.clock == "realtime" if freeze_gc is None else freeze_gc
         self.clock = clock
@@ -284,7 +285,7 @@ def run_in_process(
     waits.  Every loop ends (last heartbeat) whatever happens.
     """
     clock = time.monotonic_ns
-    idle_ns = round(idle_wait_s * NS_PER_S)
+    idle_ns = seconds_to_ns(idle_wait_s)
     current: NodeLoop | None = None
     failed: NodeLoop | None = None
     try:
