@@ -568,11 +568,11 @@ def _child(spec: CaseSpec, out_dir: Path | None, write_fd: int) -> int:
 
 def _child_modules(spec: CaseSpec) -> tuple[str, ...]:
     """What a case child imports to run ``spec``: the in-process nodes and the metrics
-    (:func:`_run_virtual`), the MCAP writer when it records, the HIL orchestrator else."""
+    (:func:`_run_virtual`), the HIL orchestrator else.  Not the MCAP writer: pyarrow
+    starts an allocator thread, and the children are forked."""
     if not spec.in_process:
         return ("bench.metrics", "bench.run")
-    record = ("bench.recording",) if spec.record else ()
-    return ("bench.metrics", "plant_emulator.node", "controllers.node", *record)
+    return ("bench.metrics", "plant_emulator.node", "controllers.node")
 
 
 class CaseProcess:
