@@ -59,7 +59,7 @@ from controllers.base import (
 )
 from controllers.downhole import downhole_source
 from controllers.mid_design import MIDGains, design_mid
-from controllers.observer import ButterworthLowPass
+from controllers.observer import FirstOrderLowPass
 from controllers.transfer import ShiftedSum, StringTransfer
 from controllers.wave_predictor import PredictedWave
 
@@ -195,7 +195,7 @@ class WaveAbsorber:
         self._limit_nm = context.torque_limit_nm
         self._ratio = params.absorption_gain / (1.0 + params.absorption_gain)
         # the high-pass as x − LP(x)
-        self._highpass_lp = ButterworthLowPass(1, params.absorption_highpass_hz, period)
+        self._highpass_lp = FirstOrderLowPass(params.absorption_highpass_hz, period)
         bandwidth = params.absorption_bandwidth_rad_s
         self._kp_nms = self._inertia * bandwidth
         self._ki_nm = self._inertia * bandwidth**2 / 10  # as ZTorque's speed loop

@@ -471,6 +471,36 @@ class ButterworthLowPass:
         return y, rate
 
 
+class FirstOrderLowPass:
+    """:class:`ButterworthLowPass` of order 1 in scalar arithmetic (for per-step use).
+
+    ``τ·ẏ = u − y`` with ``τ = 1/(2π f_c)``, exact for an input held over the period;
+    :meth:`step` returns the output and its rate at the start of the period.
+
+    Parameters
+    ----------
+    cutoff_hz : float
+        −3 dB frequency, Hz.
+    period_s : float
+        Sample period h, s.
+    """
+
+    __slots__ = ("_gain", "_rate_per_s", "_y")
+
+    def __init__(self, cutoff_hz: float, period_s: float) -> None:
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+            raise ConfigError(f"first-order low-pass: cutoff {cutoff_hz!r} Hz: invalid")
+        self._rate_per_s = 2.0 * math.pi * cutoff_hz
+        self._gain = -math.expm1(-self._rate_per_s * period_s)
+        self._y = 0.0
+
+    def step(self, x: float) -> tuple[float, float]:
+        """Feed this period's input; the output and its time derivative at this step."""
+        y = self._y
+        self._y = y + self._gain * (x - y)
+        return y, self._rate_per_s * (x - y)
+
+
 class LowPass2:
     """Second-order Butterworth low-pass, discretised by the bilinear transform.
 

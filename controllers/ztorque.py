@@ -86,7 +86,7 @@ from dataclasses import dataclass
 
 from bench.errors import ConfigError
 from controllers.base import ControlContext, Controller, ControllerParams, Measurement, Mode
-from controllers.observer import ButterworthLowPass
+from controllers.observer import FirstOrderLowPass
 from controllers.transfer import ShiftedSum, StringTransfer, first_torsional_frequency_rad_s
 from controllers.wave_predictor import PredictedWave
 
@@ -207,7 +207,7 @@ class ZTorque(Controller):
         self._k = params.impedance_gain
         # the absorption band on the β deviation (None: broadband)
         self._band = (
-            ButterworthLowPass(1, params.absorption_hz, context.period_s)
+            FirstOrderLowPass(params.absorption_hz, context.period_s)
             if params.absorption_hz > 0
             else None
         )
