@@ -219,11 +219,10 @@ class StepTable:
             applied[missing] = command[missing]
         else:
             steps, cols = self._controller.read()
-            command = cols["torque_nm"]
             applied = cols["tau_motor_nm"][1:]
             steps = steps[:-1]
             cols = {name: v[: len(steps)] for name, v in cols.items()}
-            command = command[: len(steps)]
+            command = cols["torque_nm"]
             cols["stuck_fraction"] = np.full(len(steps), np.nan)
         compute = _at(steps, *self._compute.read())["compute_ns"]
         internals = _at(steps, *self._internals.read())
