@@ -1,6 +1,6 @@
 """The upgoing wave at the top drive a few periods ahead, from the surface data alone.
 
-Why (README, "Why ZTorque alone cannot absorb C's 1-8 Hz"): what a top drive reflects is
+Why (docs/background/scenario-c.md): what a top drive reflects is
 ``R = G − 1``, G the response of its realised speed to the incident wave β(t, 0).  Behind
 a sample-and-hold G lags by about half a period, so a matching band that still acts at
 10-25 Hz pushes |R| above 1 there and ZTorque's band stays at 1 Hz, where the release

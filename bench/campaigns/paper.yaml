@@ -13,7 +13,7 @@
 # 5 rpm on every plateau, the motor within its 30 kN.m limit, and the set-point reached.
 # Without friction the transient must also stay inside the 5 % settling band (no
 # overshoot beyond it) and settle within 10 s of the ramp; with friction the release
-# surge throws the BHA far past the set-point whatever the law does (README, Controllers),
+# surge throws the BHA far past the set-point whatever the law does (docs/background/results.md, C),
 # so the overshoot is not judged there and the speed must settle within 20 s (B) or 30 s
 # (C: the paper notes "a considerable delay between the reference signal and the real
 # state").

@@ -38,7 +38,7 @@ Every message also carries ``sim_time_ns``, so the simulation time is in the log
 clock drives ``log_time``; ``log_time − log_time_origin_ns`` is the time since the start.
 The ``drillbench.run`` metadata says which clock it is (``log_time_clock``).
 
-Channels: see :data:`TOPICS` and the README's "Recording" section.
+Channels: see :data:`TOPICS` and docs/background/recording.md.
 """
 
 from __future__ import annotations

@@ -341,7 +341,7 @@ def test_clamp_reports_what_it_clipped():
 
 
 def test_cantools_decode_reads_candump_output():
-    """The README's ``candump vcan0 | python -m cantools decode drivers/drillbench.dbc``."""
+    """docs/background/can.md's ``candump vcan0 | python -m cantools decode drivers/drillbench.dbc``."""
     import subprocess
     import sys
 
