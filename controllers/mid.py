@@ -27,7 +27,8 @@ feedback d̂ defaults to the truth frame's (see :attr:`MID.default_source`).
 Wave absorption (an extension; on by default with a low-passed feedback where a release
 leaves waves to absorb: :func:`~controllers.wave_predictor.predicts_release_waves`).  With
 its feedback low-passed, MID leaves the top drive a bare 2900 kg·m² inertia above ~1 Hz,
-which reflects the 1-8 Hz waves that scenario C's release leaves ringing (docs/background/results.md, C).
+which reflects the 1-8 Hz waves that scenario C's release leaves ringing
+(docs/background/results.md, C).
 ``wave_absorption: true`` adds :class:`WaveAbsorber`: the drive follows
 ``ω_v + k/(1+k)·B``, ω_v the speed the bare inertia would have under MID's torque
 (``I_TD·ω̇_v = u_MID − τ_TD``, so below the band the plant is the one MID's roots were

@@ -84,7 +84,10 @@ def sampled(log: RunLog, spec: str, t_s: np.ndarray) -> np.ndarray:
 
 
 def export_table(log: RunLog, signals: Sequence[str] = ()) -> tuple[list[str], np.ndarray]:
-    """(column names, rows × columns array) of the run: the CSV columns (docs/reference/recording.md), extras, then ``signals``."""
+    """(column names, rows × columns array) of the run: CSV columns, extras, ``signals``.
+
+    The CSV columns are listed in docs/reference/recording.md.
+    """
     from bench.result import CSV_COLUMNS, EXTRA_COLUMNS
 
     result = log.run_result()

@@ -32,7 +32,8 @@ Outputs (matplotlib, headless Agg) in ``--out DIR``:
     with the reference, and the motor torque (:func:`bench.review.plots.plot_runs`); with
     several runs of one controller the nominal one (least latency, then quantisation).
 ``radar.png``
-    The metrics (docs/reference/metrics.md) per controller, one polar panel per scenario, plus compute time and,
+    The metrics (docs/reference/metrics.md) per controller, one polar panel per
+    scenario, plus compute time and,
     where a campaign varied the latency, the latency tolerance.  Every axis is scaled to
     the worst run of the panel and oriented so that the centre is best.
 ``heatmap_<scenario>.png``

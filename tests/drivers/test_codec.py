@@ -341,7 +341,10 @@ def test_clamp_reports_what_it_clipped():
 
 
 def test_cantools_decode_reads_candump_output():
-    """docs/background/can.md's ``candump vcan0 | python -m cantools decode drivers/drillbench.dbc``."""
+    """``candump vcan0 | python -m cantools decode drivers/drillbench.dbc``.
+
+    The command docs/background/can.md gives.
+    """
     import subprocess
     import sys
 

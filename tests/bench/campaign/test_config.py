@@ -316,7 +316,8 @@ def test_the_builtin_campaigns_load_and_expand():
         "stiff_pi", "softtorque", "ztorque", "ztorque_ff", "mid", "recursive",
     }  # fmt: skip
     expected = {c.name for c in paper if c.expected_failure is not None}
-    # the paper's baselines everywhere, our own laws only where docs/background/results.md says they miss
+    # the paper's baselines everywhere, our own laws only where
+    # docs/background/results.md says they miss
     assert {n for n in expected if n.startswith("paper-a")} == {
         "paper-a/stiff_pi", "paper-a/softtorque", "paper-a/ztorque",
     }  # fmt: skip
