@@ -35,12 +35,14 @@ def _table(markdown: str) -> tuple[list[str], list[list[str]]]:
 
 
 def _matches(cell: str, key: str, fmt: str, value) -> bool:
-    if value is None:
-        return cell == "never"
+    if value is None:  # a settling time that never came, or a metric without its window
+        return cell == ("never" if key == "settling_time_s" else "–")
     if isinstance(value, float) and not math.isfinite(value):
         return cell == "–"
-    shown = value / 1000.0 if key.endswith("_nm") else value
-    decimals = int(re.search(r"\.(\d)f", fmt).group(1)) if "f" in fmt else 0
+    shown = value / 1000.0 if key.endswith(("_nm", "_nm_s")) else value  # shown in kN·m
+    if fmt.endswith("%}"):  # a fraction shown as a percentage
+        shown, cell = 100.0 * shown, cell.rstrip("%")
+    decimals = int(re.search(r"\.(\d)[f%]", fmt).group(1)) if "." in fmt else 0
     return abs(float(cell) - shown) <= 0.5 * 10.0**-decimals + 1e-9
 
 

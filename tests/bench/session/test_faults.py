@@ -113,10 +113,12 @@ def test_bad_input_is_exit_2_on_one_line(tmp_path):
 
 @pytest.mark.parametrize("command", ["run", "simulate"])
 def test_a_law_that_cannot_be_built_for_the_string_is_exit_2_before_any_node(tmp_path, command):
-    """Valid parameters alone, not for C's string (friction without the rejection)."""
+    """Valid parameters alone, not for C's string (friction without the rejection, which
+    paper-c.yaml's own mid block turns on)."""
     out = ["--out", str(tmp_path / "log")] if command == "run" else []
     cli = run_cli([command, "paper-c", "--controller", "mid",
-                   "--set", "controller.wave_absorption=true", *out])  # fmt: skip
+                   "--set", "controller.wave_absorption=true",
+                   "--set", "controller.disturbance_rejection=false", *out])  # fmt: skip
     assert cli.proc.returncode == 2, cli.err_text
     errors = [line for line in cli.err_text.splitlines() if "error:" in line]
     assert len(errors) == 1, cli.err_text
