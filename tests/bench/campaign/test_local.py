@@ -124,7 +124,7 @@ def test_an_in_process_case_is_the_wire_loop_and_its_latency_is_exact(tmp_path):
         "paper-a", [f"reference={json.dumps(EARLY_REFERENCE)}", "duration_s=3"]
     )
     reference = simulate(scenario, wire=True)
-    expected = compute_metrics(reference, scenario.reference)
+    expected = compute_metrics(reference, scenario.reference, scenario.torque_limit_nm)
     assert comparable(cases[0]["metrics"]) == comparable(json.loads(json.dumps(expected)))
     # 50 ms at a 10 ms period: the plant applies each command exactly 5 steps later
     log = open_log(out / cases[1]["log"])
