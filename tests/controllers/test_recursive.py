@@ -29,8 +29,9 @@ NOISE_RAD_S = 0.001
 
 
 def run(scenario: str, *overrides: str):
-    """Closed loop of ``recursive`` on a built-in scenario (cached per session)."""
-    return scenario_run(scenario, "controller.name=recursive", *overrides)
+    """Closed loop of ``recursive`` on a built-in scenario (cached per session); the
+    file's controller block (paper-c.yaml tunes mid) is not recursive's."""
+    return scenario_run(scenario, "controller={name: recursive}", *overrides)
 
 
 def release_time_s(result) -> float:
