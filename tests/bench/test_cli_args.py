@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import csv
 
+import pytest
 import yaml
 
 from bench.cli.main import main
 from bench.config import load_scenario
+from bench.recording.logread import open_log
+from tests.bench.session.helpers import run_cli
 
 
 def _scenario_file(tmp_path, controller: dict) -> str:
@@ -55,6 +58,25 @@ def test_controller_flag_with_another_law_keeps_the_switching_mode_and_says_what
         "controller={name: softtorque, disturbance_rejection: true}",
     )
     assert flagged == explicit
+
+
+@pytest.mark.slow
+def test_run_with_the_controller_flag_keeps_the_files_gains(tmp_path):
+    """``drillbench run`` (plant and law as processes on the bus) takes ``--controller`` the
+    way ``simulate`` does: the file's kp_nms is what the law ran with and the log records,
+    and the commands match ``simulate``'s on the same file (lockstep: the same loop)."""
+    path = _scenario_file(tmp_path, {"name": "stiff_pi", "kp_nms": 37000})
+    out, csv_path = tmp_path / "run", tmp_path / "run.csv"
+    run = run_cli(
+        ["run", path, "--controller", "stiff_pi", "--duration", "2", "--bus", "remote",
+         "--clock", "lockstep", "--quiet", "--out", str(out), "--csv", str(csv_path)]
+    )  # fmt: skip
+    assert run.proc.returncode == 0, run.err_text
+    assert open_log(out).controller_params()["kp_nms"] == 37000
+    simulated = tmp_path / "sim.csv"
+    argv = ["simulate", path, "--duration", "2", "--quiet", "--csv", str(simulated)]
+    assert main([*argv, "--controller", "stiff_pi"]) == 0
+    assert _torques(csv_path) == pytest.approx(_torques(simulated), rel=1e-9, abs=1e-6)
 
 
 def test_run_refuses_a_torque_step_finer_than_the_wire_before_any_node(capsys):
