@@ -2,8 +2,15 @@
 
 A case is a pure function of its :class:`CaseSpec` (the resolved scenario document, the
 bus kind, the clock): :func:`run_case` runs it in the calling process and returns a
-:class:`CaseOutcome` (metrics, status, the MCAP path); nothing else is read.  Two
+:class:`CaseOutcome` (metrics, status, the MCAP path); nothing else is read.  Three
 transports, chosen by the spec's ``bus``:
+
+``none`` — the bus-less loop
+    :func:`bench.session.loop.run_loop` without a bus (what ``drillbench simulate`` runs),
+    every measurement and command through the CAN frames' encoding, so the loop is the
+    one ``virtual`` closes to float precision without the frames' cost (about a third of
+    a case's time): for campaigns about the laws on the physics (the well population),
+    not the bus.  No frames recorded.
 
 ``virtual`` (default) — in-process lockstep
     :func:`bench.session.loop.run_loop` on python-can's in-process bus: the plant and
@@ -52,6 +59,10 @@ FAULT_KINDS = ("raise", "exit", "hang")
 
 #: Bus kinds a case may run on (``socketcan:IFACE`` as well).
 IN_PROCESS_BUS = "virtual"
+
+
+#: The bus-less loop (no frames; the frames' encoding kept).
+NO_BUS = "none"
 
 
 HIL_BUSES = ("remote",)
@@ -120,8 +131,8 @@ class CaseSpec:
 
     @property
     def in_process(self) -> bool:
-        """Whether the case runs on the in-process virtual bus."""
-        return self.bus == IN_PROCESS_BUS
+        """Whether the case runs in this process (the virtual bus or none)."""
+        return self.bus in (IN_PROCESS_BUS, NO_BUS)
 
 
 @dataclass(frozen=True)
@@ -168,7 +179,7 @@ class CaseOutcome:
 # --------------------------------------------------------------------------- running
 def check_bus(bus: str, clock: str) -> None:
     """Raise :class:`ConfigError` unless a case can run on ``bus`` with ``clock``."""
-    if bus == IN_PROCESS_BUS:
+    if bus in (IN_PROCESS_BUS, NO_BUS):
         if clock != "lockstep":
             raise ConfigError(
                 f"bus {bus}: the in-process bus runs lockstep only; use bus: remote for "
@@ -179,7 +190,8 @@ def check_bus(bus: str, clock: str) -> None:
         return
     raise ConfigError(
         f"bus {bus!r}: a campaign case runs on 'virtual' (in-process lockstep, the default), "
-        f"'remote' (HIL: node processes and a loopback relay per case) or 'socketcan:IFACE' "
+        f"'none' (the bus-less loop, the frames' encoding kept), 'remote' (HIL: node "
+        f"processes and a loopback relay per case) or 'socketcan:IFACE' "
         f"(HIL on a shared interface, one node offset per worker)"
     )
 
@@ -270,12 +282,13 @@ def _maybe_fault(spec: CaseSpec, where: str) -> None:
 def _run_virtual(
     spec: CaseSpec, scenario: Scenario, out_dir: Path | None
 ) -> tuple[dict[str, Any], int, int, Path | None]:
-    """The in-process lockstep transport: :func:`bench.session.loop.run_loop` on the
-    in-process bus (see the module docstring)."""
+    """The in-process lockstep transports: :func:`bench.session.loop.run_loop` on the
+    in-process bus, or without one (see the module docstring)."""
     from bench.session.build import steps_of
     from bench.session.loop import LoopOptions, run_loop
 
     steps = steps_of(scenario)
+    bus_less = spec.bus == NO_BUS
     channel = f"campaign-{spec.case_id}-{uuid.uuid4().hex[:8]}"  # no other case's bus
     recorder = None
     if spec.record and out_dir is not None:
@@ -285,11 +298,12 @@ def _run_virtual(
         info = RunInfo.from_scenario(
             scenario,
             clock="lockstep",
-            bus=f"virtual:{channel}",
+            bus=NO_BUS if bus_less else f"virtual:{channel}",
             node_offset=spec.node_offset,
             command=("drillbench", "campaign", spec.name),
             extra={"campaign_case": spec.case_id, "config_hash": spec.config_hash,
-                   "transport": "in-process lockstep", "steps": steps},
+                   "transport": "bus-less loop" if bus_less else "in-process lockstep",
+                   "steps": steps},
         )  # fmt: skip
         recorder = Recorder(out_dir, info)
 
@@ -297,9 +311,13 @@ def _run_virtual(
         if k == 0:
             _maybe_fault(spec, "step")
 
-    options = LoopOptions(
-        bus="virtual", channel=channel, profile_hz=spec.profile_hz, node_offset=spec.node_offset
-    )
+    if bus_less:
+        options = LoopOptions(wire=True, profile_hz=spec.profile_hz)
+    else:
+        options = LoopOptions(
+            bus="virtual", channel=channel, profile_hz=spec.profile_hz,
+            node_offset=spec.node_offset,
+        )  # fmt: skip
     try:
         outcome = run_loop(scenario, options, recorder=recorder, step_hook=step_hook)
     finally:

@@ -15,7 +15,7 @@ A campaign states a specification once and gets a verdict per case::
       friction.mu_static: [0.45]    # any dotted scenario path, as for --set
     defaults:                       # every case (all optional)
       clock: lockstep               # lockstep | realtime (realtime: HIL buses only)
-      bus: virtual                  # virtual (in-process) | remote | socketcan:IFACE
+      bus: virtual                  # virtual (in-process) | none | remote | socketcan:IFACE
       control_period_ms: 10
       duration_s: 100
       timeout_s: 600                # wall time per case

@@ -31,7 +31,7 @@ matrix:
   disturbance_rejection: [off, on]
 defaults:
   clock: lockstep
-  bus: virtual
+  bus: none             # the bus-less loop (the frames' encoding kept): the physics, not the bus
   duration_s: 100
   timeout_s: 900
   profile_hz: 0

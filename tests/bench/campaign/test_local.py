@@ -134,6 +134,34 @@ def test_an_in_process_case_is_the_wire_loop_and_its_latency_is_exact(tmp_path):
     assert np.allclose(applied[5:], sent[:-5], atol=0.05)  # the frame's 0.1 N·m
 
 
+def test_a_bus_less_case_gives_the_virtual_bus_metrics_without_frames(tmp_path):
+    """``bus: none`` (the bus-less loop, the frames' encoding kept): the same metrics as the
+    virtual bus, bit for bit, with a law that reads the measured torques (ztorque) and one
+    with a link delay; no frame, and the log says there was no bus."""
+    matrix = {"scenario": ["paper-a"], "controller": ["ztorque"], "latency_ms": [0, 30]}
+    virtual = write_campaign(tmp_path, name="virtual", matrix=matrix)
+    bus_less = write_campaign(
+        tmp_path,
+        name="bus-less",
+        matrix=matrix,
+        defaults={
+            "duration_s": 3,
+            "bus": "none",
+            "profile_hz": 1,
+            "set": {"reference": EARLY_REFERENCE},
+        },
+    )
+    assert _run(virtual, tmp_path / "v") == 0
+    assert _run(bus_less, tmp_path / "n") == 0
+    on_bus, off_bus = summary(tmp_path / "v")["cases"], summary(tmp_path / "n")["cases"]
+    assert len(on_bus) == len(off_bus) == 2
+    for a, b in zip(on_bus, off_bus, strict=True):
+        assert a["params"] == b["params"]
+        assert comparable(a["metrics"]) == comparable(b["metrics"])
+        assert a["frames"] > 0 and b["frames"] == 0 and b["bus"] == "none"
+        assert open_log(tmp_path / "n" / b["log"]).bus == "none"
+
+
 def test_resume_skips_finished_cases_and_reruns_changed_ones(tmp_path, capsys):
     path = write_campaign(tmp_path)
     out = tmp_path / "out"
