@@ -5,10 +5,10 @@
 
 Reads the campaign's ``summary.json`` (every case's metrics and verdict) and the
 population's ``wells.csv`` (what each well is), and writes ``success.md`` (the rate per
-law, with and without the rejection, with and without the torque-effort criteria, and the
-failures by cause) and ``where.png`` (pass and fail over the break-away/limit ratio and
-the transport time, one panel per law, with the rejection).  docs/background/population.md
-shows both.
+law, with and without the rejection, with and without the torque-effort criteria, the
+failures by cause, and the passes per well shape) and ``where.png`` (pass and fail over
+the break-away/limit ratio and the transport time, one panel per law that ran, with the
+rejection).  docs/background/population.md shows both.
 """
 
 from __future__ import annotations
@@ -67,6 +67,23 @@ def tables(cases: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def by_shape(cases: list[dict], wells: dict[str, dict]) -> str:
+    """Passes per well shape and per law, with the rejection (where each law fails)."""
+    shapes = sorted({w["shape"] for w in wells.values()})
+    laws = [law for law in LAWS if any(c["controller"] == law for c in cases)]
+    count: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0])
+    for case in cases:
+        if case["disturbance_rejection"]:
+            cell = count[(case["controller"], wells[case["scenario"]]["shape"])]
+            cell[0] += cause(case) == ""
+            cell[1] += 1
+    lines = ["| law + DR | " + " | ".join(shapes) + " |", "|---" * (len(shapes) + 1) + "|"]
+    for law in laws:
+        cells = [count[(law, shape)] for shape in shapes]
+        lines.append(f"| {law} | " + " | ".join(f"{p}/{n}" if n else "-" for p, n in cells) + " |")
+    return "\n".join(lines)
+
+
 def figure(cases: list[dict], wells: dict[str, dict], out: Path) -> Path:
     import matplotlib
 
@@ -81,8 +98,14 @@ def figure(cases: list[dict], wells: dict[str, dict], out: Path) -> Path:
         "error": ("*", "black", "error"),
         "other": ("d", "grey", "other"),
     }
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), sharex=True, sharey=True)
-    for ax, law in zip(axes.flat, LAWS, strict=True):
+    laws = [law for law in LAWS if any(c["controller"] == law for c in cases)]
+    rows = (len(laws) + 2) // 3
+    fig, axes = plt.subplots(
+        rows, 3, figsize=(13, 3.9 * rows + 0.6), sharex=True, sharey=True, squeeze=False
+    )
+    for ax in axes.flat[len(laws) :]:
+        ax.set_visible(False)
+    for ax, law in zip(axes.flat, laws, strict=False):
         shown = [c for c in cases if c["controller"] == law and c["disturbance_rejection"]]
         passed = 0
         for why, (marker, color, label) in style.items():
@@ -99,8 +122,9 @@ def figure(cases: list[dict], wells: dict[str, dict], out: Path) -> Path:
                 )
         ax.set_title(f"{law} + DR: {passed}/{len(shown)} pass", fontsize=10)
         ax.grid(alpha=0.3)
-    for ax in axes[-1]:
+    for ax in axes.flat[max(0, len(laws) - 3) : len(laws)]:
         ax.set_xlabel("static break-away / torque limit")
+        ax.xaxis.set_tick_params(labelbottom=True)
     for ax in axes[:, 0]:
         ax.set_ylabel("transport time t_tot (s)")
     handles = {}
@@ -108,7 +132,7 @@ def figure(cases: list[dict], wells: dict[str, dict], out: Path) -> Path:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             handles.setdefault(lab, h)
     fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles))
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.tight_layout(rect=(0, 0.6 / (3.9 * rows + 0.6), 1, 1))
     path = out / "where.png"
     fig.savefig(path, dpi=90)
     return path
@@ -125,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     with (args.wells / "wells.csv").open() as fh:
         wells = {row["name"]: row for row in csv.DictReader(fh)}
     args.out.mkdir(parents=True, exist_ok=True)
-    text = tables(cases)
+    text = tables(cases) + "\n\n" + by_shape(cases, wells)
     (args.out / "success.md").write_text(text + "\n")
     print(text)
     print(figure(cases, wells, args.out))
