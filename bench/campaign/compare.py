@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from bench.config import load_scenario
+from bench.errors import ConfigError
 from bench.result import RunResult
 from bench.session.loop import LoopOptions, run_loop
 
@@ -48,13 +49,15 @@ COLUMNS = (
 
 @dataclass(frozen=True)
 class Case:
-    """One run: a scenario, a controller, DR on or off, and the parameters the scenario's
-    own controller block gives that controller."""
+    """One run: a scenario, a controller, DR on or off, the parameters the scenario's
+    own controller block gives that controller, and the ``--set`` overrides every run of
+    the comparison shares (``settings``, outside the controller block)."""
 
     scenario: str
     controller: str
     disturbance_rejection: bool
     params: tuple[tuple[str, Any], ...] = ()
+    settings: tuple[str, ...] = ()
 
     @property
     def label(self) -> str:
@@ -70,7 +73,7 @@ class Case:
         elif "disturbance_rejection" in block:
             block["disturbance_rejection"] = False
         inner = ", ".join(f"{k}: {_yaml(v)}" for k, v in block.items())
-        return [f"controller={{{inner}}}"]
+        return [*self.settings, f"controller={{{inner}}}"]
 
 
 def _yaml(value: Any) -> str:
@@ -90,6 +93,7 @@ def make_cases(
     scenarios: Sequence[str],
     controller_names: Sequence[str],
     disturbance_rejection: str = "auto",
+    settings: Sequence[str] = (),
 ) -> list[Case]:
     """The cases of a comparison.
 
@@ -100,22 +104,37 @@ def make_cases(
     disturbance_rejection : str
         ``"auto"``: off on frictionless scenarios, off and on where there is friction;
         ``"off"``, ``"on"``, ``"both"``: as said, everywhere.
+    settings : sequence of str
+        ``KEY=VALUE`` overrides for every scenario (``--set``), e.g. ``actuator.drive={}``;
+        not the controller block, which the comparison sets per case.
+
+    Raises
+    ------
+    ConfigError
+        A setting of the controller block, or one a scenario refuses.
     """
+    for item in settings:
+        key = item.partition("=")[0].strip()
+        if key == "controller" or key.startswith("controller."):
+            raise ConfigError(
+                f"--set {item}: compare sets each run's controller block itself; use "
+                f"--controllers and --disturbance-rejection (or a scenario file's block)"
+            )
     cases = []
     for name in scenarios:
-        scenario = load_scenario(name)
+        scenario = load_scenario(name, list(settings))
         if disturbance_rejection == "auto":
-            settings = (False, True) if scenario.string.friction is not None else (False,)
+            dr_settings = (False, True) if scenario.string.friction is not None else (False,)
         else:
-            settings = {"off": (False,), "on": (True,), "both": (False, True)}[
+            dr_settings = {"off": (False,), "on": (True,), "both": (False, True)}[
                 disturbance_rejection
             ]
         for ctrl in controller_names:
             # the scenario's own block for its law (its switching-mode setting is the case's)
             given = scenario.controller_params if ctrl == scenario.controller_name else {}
             own = {k: v for k, v in given.items() if k != "disturbance_rejection"}
-            for dr in settings:
-                cases.append(Case(name, ctrl, dr, tuple(sorted(own.items()))))
+            for dr in dr_settings:
+                cases.append(Case(name, ctrl, dr, tuple(sorted(own.items())), tuple(settings)))
     return cases
 
 
@@ -193,4 +212,7 @@ def markdown_table(rows: Sequence[tuple[Case, Mapping[str, Any]]]) -> str:
         for scenario, controller, params in notes:
             given = ", ".join(f"{k}={v}" for k, v in params)
             lines.append(f"* {scenario}, {controller}: {given} (the scenario file's block)")
+    settings = sorted({item for c, _ in rows for item in c.settings})
+    if settings:
+        lines += ["", "* every run: " + ", ".join(f"`--set {item}`" for item in settings)]
     return "\n".join(lines)

@@ -39,6 +39,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="auto",
         help="auto: off and on where the scenario has friction, off elsewhere",
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="override a key of every scenario (repeatable), e.g. 'actuator.drive={}' (the "
+        "drive's dynamics on); not the controller block, which compare sets per run",
+    )
     parser.add_argument("--duration", type=float, metavar="S", help="simulated seconds")
     parser.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: CPUs)")
     parser.add_argument("--quiet", action="store_true", help="no progress")
@@ -66,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     scenarios = args.scenarios or list(PAPER_SCENARIOS)
     if scenarios == ["all"]:
         scenarios = builtin_names()
-    cases = make_cases(scenarios, names, args.disturbance_rejection)
+    cases = make_cases(scenarios, names, args.disturbance_rejection, args.overrides)
     start = time.monotonic()
     bar = ProgressBar("compare", enabled=False if args.quiet else None)
 

@@ -38,6 +38,34 @@ def test_compare_writes_a_table_json_and_one_figure_per_scenario(tmp_path, capsy
     assert "| paper-a | mid |" in capsys.readouterr().out
 
 
+def test_compare_set_changes_every_scenario_but_not_the_controller_block(tmp_path, capsys):
+    """``--set 'actuator.drive={}'`` (the drive's dynamics) reaches every run: the applied
+    torque of stiff_pi on paper-a is then the drive's lagged response, not the command, and
+    the table says what was set; a ``controller`` key is refused up front, exit 2."""
+    argv = ["compare", "--scenarios", "paper-a", "--controllers", "stiff_pi", "--jobs", "1",
+            "--duration", "22", "--quiet"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "ideal")]) == 0
+    assert main([*argv, "--set", "actuator.drive={}", "--out", str(tmp_path / "drive")]) == 0
+    ideal, drive = (
+        json.loads((tmp_path / d / "metrics.json").read_text())["runs"][0]
+        for d in ("ideal", "drive")
+    )
+    simulated = tmp_path / "sim.json"
+    sim = ["simulate", "paper-a", "--controller", "stiff_pi", "--duration", "22",
+           "--set", "actuator.drive={}", "--quiet", "--metrics", str(simulated)]  # fmt: skip
+    assert main(sim) == 0
+    expected = json.loads(simulated.read_text())
+    assert drive["torque_rate_rms_nm_s"] == expected["torque_rate_rms_nm_s"]
+    assert drive["torque_rate_rms_nm_s"] != ideal["torque_rate_rms_nm_s"]
+    table = (tmp_path / "drive" / "metrics.md").read_text()
+    assert "* every run: `--set actuator.drive={}`" in table
+    capsys.readouterr()
+    code = main([*argv, "--set", "controller.kp_nms=1", "--out", str(tmp_path / "bad")])
+    assert code == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "--set controller.kp_nms=1" in line and "--controllers" in line
+
+
 def test_compare_unknown_controller_is_a_usage_error(tmp_path, capsys):
     code = main(["compare", "--controllers", "pid9000", "--out", str(tmp_path)])
     assert code == 2
