@@ -6,7 +6,8 @@
 Reads the campaign's ``summary.json`` (every case's metrics and verdict) and the
 population's ``wells.csv`` (what each well is), and writes ``success.md`` (the rate per
 law, with and without the rejection, with and without the torque-effort criteria, the
-failures by cause, and the passes per well shape) and ``where.png`` (pass and fail over
+failures by cause, and the passes per well shape and in bins of transport time,
+break-away/limit and first plateau speed) and ``where.png`` (pass and fail over
 the break-away/limit ratio and the transport time, one panel per law that ran, with the
 rejection).  docs/background/population.md shows both.
 """
@@ -18,6 +19,7 @@ import csv
 import json
 import sys
 from collections import Counter, defaultdict
+from itertools import pairwise
 from pathlib import Path
 
 LAWS = ("stiff_pi", "softtorque", "ztorque", "ztorque_ff", "mid", "recursive")
@@ -80,6 +82,36 @@ def by_shape(cases: list[dict], wells: dict[str, dict]) -> str:
     lines = ["| law + DR | " + " | ".join(shapes) + " |", "|---" * (len(shapes) + 1) + "|"]
     for law in laws:
         cells = [count[(law, shape)] for shape in shapes]
+        lines.append(f"| {law} | " + " | ".join(f"{p}/{n}" if n else "-" for p, n in cells) + " |")
+    return "\n".join(lines)
+
+
+#: Bins of the wells.csv columns the failures follow (docs/background/population.md).
+BINS = {
+    "t_tot_s": (1.0, 1.5),
+    "breakaway_ratio": (0.25, 0.5),
+    "first_rpm": (80.0, 120.0),
+}
+
+
+def by_bins(cases: list[dict], wells: dict[str, dict], column: str) -> str:
+    """Passes per law (with the rejection) in bins of one ``wells.csv`` column."""
+    edges = BINS[column]
+    labels = [f"< {edges[0]:g}"]
+    labels += [f"{a:g}-{b:g}" for a, b in pairwise(edges)]
+    labels += [f"≥ {edges[-1]:g}"]
+    laws = [law for law in LAWS if any(c["controller"] == law for c in cases)]
+    count: dict[tuple[str, int], list[int]] = defaultdict(lambda: [0, 0])
+    for case in cases:
+        if case["disturbance_rejection"]:
+            value = float(wells[case["scenario"]][column])
+            cell = count[(case["controller"], sum(value >= e for e in edges))]
+            cell[0] += cause(case) == ""
+            cell[1] += 1
+    lines = [f"| law + DR, {column} | " + " | ".join(labels) + " |"]
+    lines.append("|---" * (len(labels) + 1) + "|")
+    for law in laws:
+        cells = [count[(law, i)] for i in range(len(labels))]
         lines.append(f"| {law} | " + " | ".join(f"{p}/{n}" if n else "-" for p, n in cells) + " |")
     return "\n".join(lines)
 
@@ -149,7 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     with (args.wells / "wells.csv").open() as fh:
         wells = {row["name"]: row for row in csv.DictReader(fh)}
     args.out.mkdir(parents=True, exist_ok=True)
-    text = tables(cases) + "\n\n" + by_shape(cases, wells)
+    parts = [tables(cases), by_shape(cases, wells)]
+    parts += [by_bins(cases, wells, column) for column in BINS]
+    text = "\n\n".join(parts)
     (args.out / "success.md").write_text(text + "\n")
     print(text)
     print(figure(cases, wells, args.out))
