@@ -61,6 +61,8 @@ plugins:
 
 not_in_nav: |
   /figures/compare/metrics.md
+  /figures/compare-drive/metrics.md
+  /figures/population/success.md
 
 nav:
   - Home: index.md
@@ -93,6 +95,7 @@ nav:
       - The observer and the predictors: background/observer.md
       - "Results: every law on every scenario": background/results.md
       - "Scenario C: absorbing the release's waves": background/scenario-c.md
+      - "Wells nobody tuned for: the population": background/population.md
       - The CAN layer: background/can.md
       - "Bus integrity: what a shared bus can do to a run": bus/integrity.md
       - HIL runs: background/hil.md
