@@ -189,9 +189,8 @@ def check_bus(bus: str, clock: str) -> None:
     if bus in HIL_BUSES or bus.startswith("socketcan:"):
         return
     raise ConfigError(
-        f"bus {bus!r}: a campaign case runs on 'virtual' (in-process lockstep, the default), "
-        f"'none' (the bus-less loop, the frames' encoding kept), 'remote' (HIL: node "
-        f"processes and a loopback relay per case) or 'socketcan:IFACE' "
+        f"bus {bus!r}: a campaign case runs on 'virtual' (in-process, the default), 'none' "
+        f"(no bus), 'remote' (HIL: node processes, a relay per case) or 'socketcan:IFACE' "
         f"(HIL on a shared interface, one node offset per worker)"
     )
 
