@@ -19,8 +19,8 @@
 # about 0.1 s; a law that does so all the time is chattering).  No expected failures: the summary is the
 # success rate, the exit status 1 when any case fails.
 #
-# Cost: 720 cases of 100 s; docs/background/population.md has the measured wall time
-# with --workers 2.
+# Cost: 720 cases of 100 s at 10-13 s of CPU each (about 2.4 CPU-hours);
+# docs/background/population.md says what was run and measured.
 name: wells
 description: >-
   Every law with and without the disturbance rejection on 60 generated wells: the
