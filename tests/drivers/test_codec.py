@@ -51,8 +51,11 @@ def test_dbc_loads_strictly_and_every_frame_is_classical_can():
     for msg in db.messages:
         assert msg.length <= 8 and not msg.is_extended_frame and not msg.is_fd, msg.name
         assert msg.frame_id < 0x800 and msg.frame_id % 0x10 == 0, msg.name
-    # Priorities: stop beats command beats measurement beats truth beats heartbeats.
-    order = ["BENCH_CTRL", "TORQUE_CMD", "PLANT_MEAS", "PLANT_TRUTH", "HEARTBEAT_PLANT"]
+    # Priorities: stop beats command beats measurement beats truth beats the set-point
+    # beats heartbeats.
+    order = [
+        "BENCH_CTRL", "TORQUE_CMD", "PLANT_MEAS", "PLANT_TRUTH", "BENCH_SETPOINT", "HEARTBEAT_PLANT"
+    ]  # fmt: skip
     ids = [db.get_message_by_name(n).frame_id for n in order]
     assert ids == sorted(ids)
     contract = next(c for c in _comments(DBC_PATH) if c.startswith("drillbench CAN contract"))
@@ -282,7 +285,7 @@ def test_a_step_that_does_not_end_in_the_counter_is_a_programming_error():
 def test_each_node_sends_the_frames_the_dbc_says():
     assert CODEC.frames_sent_by("plant") == {"PLANT_MEAS", "PLANT_TRUTH", "HEARTBEAT_PLANT"}
     assert CODEC.frames_sent_by("controller") == {"TORQUE_CMD", "HEARTBEAT_CONTROLLER"}
-    assert CODEC.frames_sent_by("bench") == {"BENCH_CTRL", "HEARTBEAT_BENCH"}
+    assert CODEC.frames_sent_by("bench") == {"BENCH_CTRL", "BENCH_SETPOINT", "HEARTBEAT_BENCH"}
     assert CODEC.frames_sent_by("recorder") == frozenset()
 
 
