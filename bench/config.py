@@ -9,8 +9,10 @@ wrongly-unitted key (``length_ft``) never passes silently.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
+import re
 import types
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -65,12 +67,52 @@ class Scenario:
     survey_path: Path | None = None
     tally_path: Path | None = None
 
+    def with_external(self, label: str) -> Scenario:
+        """The same scenario credited to an external controller (``external[:NAME]``, see
+        :func:`external_controller`): no law of the bench, no parameters."""
+        name = external_controller(label)
+        if name is None:
+            raise ConfigError(f"controller {label!r}: an external controller is external[:NAME]")
+        doc = copy.deepcopy(dict(self.document))
+        doc["controller"] = {"name": name}
+        return dataclasses.replace(
+            self, controller_name=name, controller_params=types.MappingProxyType({}), document=doc
+        )
+
     def with_controller(self, name: str, params: Mapping[str, Any] | None = None) -> Scenario:
         """The same scenario driven by another controller (its parameters validated)."""
         doc = copy.deepcopy(dict(self.document))
         block = {"name": name, **(params or {})}
         doc["controller"] = block
         return build_scenario(doc, self.source)
+
+
+#: ``--controller external[:NAME]``: a controller outside the bench (an ECU, a PLC, a drive)
+#: that speaks the CAN contract; no law of the bench runs (docs/howto/external-ecu.md).
+EXTERNAL_CONTROLLER = "external"
+_EXTERNAL_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,39}$")
+
+
+def external_controller(name: str) -> str | None:
+    """``name`` as an external controller's label (``external`` or ``external:NAME``), or
+    ``None`` when it names a law.
+
+    Raises
+    ------
+    ConfigError
+        ``external:`` with a NAME that is empty or not letters, digits, ``_``, ``.``, ``-``.
+    """
+    head, sep, rest = name.partition(":")
+    if head != EXTERNAL_CONTROLLER:
+        return None
+    if not sep:
+        return EXTERNAL_CONTROLLER
+    if not _EXTERNAL_NAME.match(rest):
+        raise ConfigError(
+            f"controller {shown(name, 60)}: external:NAME takes a NAME of up to 40 letters, "
+            f"digits, '_', '.', '-'"
+        )
+    return f"{EXTERNAL_CONTROLLER}:{rest}"
 
 
 def packaged_names(package: str) -> list[str]:

@@ -71,6 +71,7 @@ class Supervisor:
         self._alive = 0
         self._counter = 0
         self._counter_modulo = port.codec.spec("BENCH_CTRL").signals["counter"].raw_max + 1
+        self._setpoint_counter = 0
 
     def poll(self, until_ns: int) -> DecodedFrame | None:
         """Receive one frame (or nothing by ``until_ns``), tracking heartbeats."""
@@ -147,6 +148,31 @@ class Supervisor:
         """Send one BENCH_CTRL frame."""
         self.port.send("BENCH_CTRL", {"command": int(command), "counter": self._counter})
         self._counter = (self._counter + 1) % self._counter_modulo
+
+    def setpoint(self, step: int, omega_rad_s: float, slope_rad_s2: float) -> None:
+        """One BENCH_SETPOINT: the reference speed at ``step`` and its slope.
+
+        Parameters
+        ----------
+        step : int
+            The control step the sample holds from (sent modulo the signal's range).
+        omega_rad_s : float
+            Reference speed at that step, rad/s.
+        slope_rad_s2 : float
+            Its time derivative, rad/s² (clamped to the signal's range: a controller only
+            extrapolates with it to the next sample).
+        """
+        spec = self.port.codec.spec("BENCH_SETPOINT")
+        slope = spec.signals["domega_ref"]
+        counter = spec.signals["counter"].raw_max + 1
+        values = {
+            "omega_ref": omega_rad_s,
+            "domega_ref": min(max(slope_rad_s2, slope.minimum), slope.maximum),
+            "step": step % (spec.signals["step"].raw_max + 1),
+            "counter": self._setpoint_counter,
+        }
+        self.port.send("BENCH_SETPOINT", values)
+        self._setpoint_counter = (self._setpoint_counter + 1) % counter
 
     def start(self) -> None:
         """BENCH_CTRL START."""

@@ -59,7 +59,13 @@ def positive(value: float | None, flag: str) -> None:
 def check_controller(name: str, flag: str) -> None:
     """Refuse a controller name given on the command line, blaming the flag (not the file)."""
     import controllers
+    from bench.config import external_controller
 
+    if external_controller(name) is not None:
+        raise ConfigError(
+            f"{flag} {name}: an external controller runs only in drillbench run --node plant "
+            f"(the bench's plant, the controller on the bus)"
+        )
     try:
         controllers.controller_class(name)
     except ConfigError as err:

@@ -56,13 +56,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--node",
         choices=("plant", "controller"),
         help="run this node alone (the other end is external: another machine, a PLC, a "
-        "drive, a controller nobody here wrote)",
+        "drive, a controller nobody here wrote); with plant, --controller external[:NAME] "
+        "(the default) credits the run to the ECU and sends it BENCH_SETPOINT and "
+        "BENCH_CTRL START/STOP, --controller LAW says the peer runs LAW",
     )
     parser.add_argument(
         "--start",
         choices=("command", "peer", "now"),
         help="when the plant starts: BENCH_CTRL START, the controller's first heartbeat, at "
-        "once (default: command with both nodes, peer with --node plant)",
+        "once (default: command with both nodes and with an external controller, which is "
+        "sent START once its heartbeat says READY; peer with --node plant --controller LAW)",
     )
     parser.add_argument(
         "--watchdog-ms",
@@ -98,12 +101,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the HIL session; print progress, metrics and the log folder."""
-    from bench.errors import NodeCrashedError
+    from bench.config import EXTERNAL_CONTROLLER, external_controller
+    from bench.errors import ConfigError, NodeCrashedError
     from bench.result import CSV_COLUMNS, EXTRA_COLUMNS
     from bench.session.options import RunOptions
     from bench.session.orchestrator import run_scenario
     from bench.session.signals import Terminated, sigterm_raises
 
+    external = external_controller(args.controller) if args.controller else None
+    if external is not None:
+        if args.node != "plant":
+            raise ConfigError(
+                f"--controller {external}: the external controller takes the controller's "
+                f"place: run the plant alone (--node plant)"
+            )
+        args = argparse.Namespace(**{**vars(args), "controller": None})
+    elif args.node == "plant" and not args.controller:
+        external = EXTERNAL_CONTROLLER  # no law runs here: the run is not the scenario's law's
     scenario = scenario_from_args(args)
     nodes = (args.node,) if args.node else ("plant", "controller")
     options = RunOptions(
@@ -119,8 +133,9 @@ def run(args: argparse.Namespace) -> int:
         watchdog_s=args.watchdog_ms / 1e3,
         node_offset=args.node_offset,
         command=tuple(sys.argv),
+        external=external,
     )
-    label = f"{scenario.name}/{scenario.controller_name}"
+    label = f"{scenario.name}/{external or scenario.controller_name}"
     bar = ProgressBar(label, enabled=False if args.quiet else None)
 
     def progress(p) -> None:

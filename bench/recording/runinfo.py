@@ -109,7 +109,6 @@ class RunInfo:
         extra: Mapping[str, Any] | None = None,
     ) -> RunInfo:
         """Everything a :class:`bench.config.Scenario` says about the run."""
-        import controllers
         from drivers.codec import DBC_PATH
 
         source = Path(scenario.source) if scenario.source else None
@@ -124,7 +123,7 @@ class RunInfo:
             seeds={"scenario": scenario.seed, "link": scenario.link.seed},
             scenario_document=dict(scenario.document),
             controller_params=dict(scenario.controller_params),
-            controller_origin=controllers.origin(scenario.controller_name).as_dict(),
+            controller_origin=controller_origin(scenario.controller_name),
             link=link,
             scenario_file=source if source is not None and source.is_file() else None,
             survey_file=scenario.survey_path,
@@ -133,6 +132,18 @@ class RunInfo:
             command=tuple(command),
             extra=dict(extra or {}),
         )
+
+
+def controller_origin(name: str) -> dict[str, Any]:
+    """Where the law ``name`` comes from (:meth:`controllers.Origin.as_dict`); for an
+    external controller (``external[:NAME]``), kind ``external`` and no target."""
+    import controllers
+    from bench.config import external_controller
+
+    if external_controller(name) is not None:
+        return {"name": name, "kind": "external", "target": None, "distribution": None,
+                "version": None}  # fmt: skip
+    return controllers.origin(name).as_dict()
 
 
 def default_run_dir(

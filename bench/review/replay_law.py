@@ -310,7 +310,14 @@ def _controller_overrides(log: RunLog, name: str | None, notes: list[str]) -> li
         it, where it came from, and how to get it).
     """
     import controllers
+    from bench.config import external_controller
 
+    if (name is None or name == log.controller_name) and external_controller(log.controller_name):
+        raise ConfigError(
+            f"{log.path}: the run's controller was {log.controller_name} (outside the bench): "
+            f"there is no law of it to replay; --controller NAME replays one of the bench's "
+            f"laws on the inputs it was given"
+        )
     if name is not None and name != log.controller_name:
         try:
             controllers.controller_class(name)

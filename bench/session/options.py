@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from bench.config import external_controller
 from bench.errors import ConfigError
 from bench.result import RunResult
 from bench.session.node_child import NODES
@@ -60,6 +61,11 @@ class RunOptions:
         Bench number n (frame ids are the DBC's + n).
     command : tuple of str
         The command line (recorded).
+    external : str, optional
+        ``external`` or ``external:NAME``: the controller is outside the bench (an ECU),
+        only with the plant node alone.  The run is credited to it, and the bench sends it
+        the set-point (BENCH_SETPOINT), START once it is READY and STOP at the end
+        (:mod:`bench.session.external`).
     """
 
     bus: str = "auto"
@@ -81,8 +87,17 @@ class RunOptions:
     realtime_priority: bool = True
     node_offset: int = 0
     command: tuple[str, ...] = ()
+    external: str | None = None
 
     def __post_init__(self) -> None:
+        if self.external is not None:
+            if external_controller(self.external) is None:
+                raise ConfigError(f"external must be external[:NAME], got {self.external!r}")
+            if "controller" in self.nodes:
+                raise ConfigError(
+                    f"--controller {self.external}: an external controller takes the "
+                    f"controller's place; run the plant alone (--node plant)"
+                )
         if self.clock not in CLOCKS:
             raise ConfigError(f"--clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
         if not self.nodes or any(n not in NODES for n in self.nodes):

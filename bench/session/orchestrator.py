@@ -43,6 +43,7 @@ from bench.forking import signals_held
 from bench.result import RunResult
 from bench.session.bus_monitor import BusMonitor
 from bench.session.children import NodeChild, bus_fileno, fork_node
+from bench.session.external import ExternalPeer
 from bench.session.node_child import FAULT_ENV, NODES, NodeJob
 from bench.session.options import RunOptions, SessionResult
 from bench.session.progress import Progress
@@ -87,6 +88,8 @@ class RunSession:
         on_progress: Callable[[Progress], None] | None = None,
         on_message: Callable[[int, str], None] | None = None,
     ) -> None:
+        if options.external is not None:
+            scenario = scenario.with_external(options.external)  # credited to it, no law here
         self.scenario = scenario
         self.options = options
         self.on_progress = on_progress
@@ -120,6 +123,7 @@ class RunSession:
         self._profile_every = (
             max(1, round(1.0 / (options.profile_hz * self.period_s))) if options.profile_hz else 0
         )
+        self.external = ExternalPeer(scenario, self.steps) if options.external else None
 
     # ------------------------------------------------------------------ set-up
     def start(self) -> None:
@@ -176,6 +180,15 @@ class RunSession:
             opts.start_timeout_s,
             f"no READY heartbeat from {' and '.join(self.children)}",
         )
+        if self.external is not None:
+            if self._plant_start() == "command":
+                self._message(logging.INFO, f"waiting for {self.external.label} on {spec}")
+                self._wait(
+                    lambda: self.external.ready(self.monitor.states),
+                    opts.start_timeout_s,
+                    f"no READY heartbeat from the external controller ({self.external.label})",
+                )
+            self.external.send_setpoints(self.supervisor, 0)
         self._started_ns = time.monotonic_ns()
         self.monitor.start(self._started_ns)
         if self._plant_start() == "command":
@@ -187,7 +200,8 @@ class RunSession:
     def _plant_start(self) -> str:
         if self.options.start is not None:
             return self.options.start
-        return "command" if set(self.options.nodes) == set(NODES) else "peer"
+        both = set(self.options.nodes) == set(NODES)
+        return "command" if both or self.options.external else "peer"
 
     def _fork_nodes(self, spec: str, bus_fd: int | None) -> None:
         import importlib
@@ -278,6 +292,8 @@ class RunSession:
     def poll(self, slice_s: float = 0.005) -> bool:
         """Handle what came in during at most ``slice_s`` of wall time; False at the end."""
         self._pump(slice_s)
+        if self.external is not None and not self._stop_sent and not self._bus_lost:
+            self.external.send_setpoints(self.supervisor, self.monitor.k)
         now = time.monotonic_ns()
         plant = self.children.get("plant")
         if plant is not None and not plant.alive and plant.done is not None:
@@ -525,6 +541,7 @@ class RunSession:
         """After the loop: collect, write the metrics into the log, finalise it, clean up."""
         self.status = "completed"
         self._pump(0.0)
+        self._end_external()
         self._drain_bus()
         self.table.flush()
         result = self.result()
@@ -568,6 +585,25 @@ class RunSession:
             notices=[f"{n}: {c.notice}" for n, c in self.children.items() if c.notice],
             wall_s=wall,
         )
+
+    def _end_external(self) -> None:
+        """BENCH_CTRL STOP to an external controller, and until ``end_timeout_s`` for it to
+        stop and leave the bus (so a relay's client sees a clean close, not 1006)."""
+        if self.external is None or self._stop_sent or self._bus_lost or self.supervisor is None:
+            return
+        self._stop_sent = True
+        with contextlib.suppress(BenchError):
+            self.supervisor.stop()
+        deadline = time.monotonic() + self.options.end_timeout_s
+        while not self.external.gone(self.monitor.states, self.bus_session):
+            if time.monotonic() >= deadline:
+                self._event(f"{self.external.label} did not leave the bus after STOP",
+                            level="warning", source="bench", kind="end")  # fmt: skip
+                break
+            try:
+                self._pump(0.02)
+            except BenchError:
+                break
 
     def _drain_bus(self) -> None:
         """Read what is still queued on the orchestrator's bus (the nodes' last heartbeats)."""
@@ -616,6 +652,10 @@ class RunSession:
         with signals_held():
             try:
                 self._stop_children(f"{type(err).__name__}: {err}")
+                if self.external is not None and not self._stop_sent and self.supervisor:
+                    self._stop_sent = True  # the external controller ends too
+                    with contextlib.suppress(BenchError):
+                        self.supervisor.stop()
             finally:
                 try:
                     rec = self.recorder
