@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 import time
 
 import can
 import pytest
 
+from drivers.bus import close_bus
 from drivers.relay_messages import accept_key
 from drivers.remote_relay import RelayServerThread
 from drivers.remote_server import RemoteServerProcess
@@ -131,3 +133,41 @@ def test_the_process_server_runs_the_relay_on_loopback_only():
         finally:
             a.shutdown()
             b.shutdown()
+
+
+def test_a_client_sees_the_relay_close_cleanly_not_its_socket_drop():
+    """A relay that closes sends its clients what is queued for them, then a WebSocket
+    close (1001): python-can-remote's client raises WebsocketClosed with that code, not
+    1006 (socket closed unexpectedly)."""
+    from can_remote.websocket import WebsocketClosed
+
+    server = RelayServerThread()
+    a, b = _bus(server.url), _bus(server.url)
+    try:
+        a.send(can.Message(arbitration_id=0x110, data=b"\x05", is_extended_id=False))
+        assert bytes(_recv(b).data) == b"\x05"
+        a.send(can.Message(arbitration_id=0x110, data=b"\x06", is_extended_id=False))
+        deadline = time.monotonic() + 5.0
+        while server.stats()["frames"] < 2:  # relayed (queued for b) before the close
+            assert time.monotonic() < deadline, server.stats()
+            time.sleep(0.01)
+        got: list = []
+
+        def read_to_the_end() -> None:  # as a node does: reading while the relay closes
+            try:
+                while (event := b.remote_protocol.recv(5.0)) is not None:
+                    got.append(event)
+            except BaseException as err:  # the test looks at it
+                got.append(err)
+
+        reader = threading.Thread(target=read_to_the_end)
+        reader.start()
+        server.close()
+        reader.join(10.0)
+        assert not reader.is_alive()
+        end = got[-1]
+        assert isinstance(end, WebsocketClosed) and end.code == 1001, repr(end)
+        assert [bytes(m.data) for m in got if isinstance(m, can.Message)] == [b"\x06"]
+    finally:
+        for bus in (a, b):
+            close_bus(bus)
