@@ -8,7 +8,9 @@
 ``remote:127.0.0.1:PORT``      connect to a running python-can-remote server
 ``NAME:CHANNEL,key=value,…``   any other python-can interface, keywords passed through
                                (``pcan:PCAN_USBBUS1,bitrate=500000``; untested)
-``auto``                       ``vcan0`` or ``can0`` when present and up, else ``remote``
+``auto``                       python-can's own configuration (``CAN_INTERFACE``,
+                               ``~/.canrc``, …) when it names a bus, else ``vcan0`` or
+                               ``can0`` when present and up, else ``remote``
 =============================  ==========================================================
 
 The openers are a lazy registry (:data:`OPENERS`): backends are imported only when
@@ -370,8 +372,15 @@ class AutoChoice:
 
 
 def choose_auto(candidates: tuple[str, ...] = AUTO_CANDIDATES) -> AutoChoice:
-    """``socketcan`` on the first usable candidate, else ``remote``."""
+    """The bus python-can's own configuration names (:mod:`drivers.canconfig`), else
+    ``socketcan`` on the first usable candidate, else ``remote``."""
+    from drivers.canconfig import configured_bus
+
     statuses = tuple(socketcan_status(name) for name in candidates)
+    configured = configured_bus()
+    if configured is not None:
+        spec = BusSpec(configured.interface, configured.channel, configured.options)
+        return AutoChoice(BusSpec.parse(str(spec)), configured.reason, statuses)
     for status in statuses:
         if status.usable:
             return AutoChoice(

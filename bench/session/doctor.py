@@ -72,20 +72,29 @@ def check_bus(options: Mapping[str, Any]) -> Check:
     two members and time a frame round trip).
     """
     from drivers.bus import VCAN_SETUP, BusSession, choose_auto, kernel_can_support
+    from drivers.canconfig import configured_bus
 
-    choice = choose_auto()
     kernel_ok, _ = kernel_can_support()
+    try:
+        configured = configured_bus()
+        choice = choose_auto()
+    except BenchError as err:  # python-can's configuration names no bus it knows
+        return Check("bus", False, [f"python-can's configuration: {err}"], {"error": str(err)})
     lines = [f"auto picks: {choice.spec}", f"  why: {choice.reason}"]
-    if not any(s.usable for s in choice.candidates):
+    if configured is None and not any(s.usable for s in choice.candidates):
         lines.append("  to create vcan0 (root, and a kernel with CAN support):")
         lines += [f"    {cmd}" for cmd in VCAN_SETUP]
     data: dict[str, Any] = {
         "auto": str(choice.spec),
         "reason": choice.reason,
+        "python_can_config": None
+        if configured is None
+        else {"interface": configured.interface, "channel": configured.channel,
+              "options": dict(configured.options), "sources": dict(configured.sources)},
         "kernel_can": kernel_ok,
         "interfaces": {s.name: s.reason for s in choice.candidates},
         "vcan_setup": list(VCAN_SETUP),
-    }
+    }  # fmt: skip
     ok = True
     if options.get("probe", True):
         spec = options.get("bus") or "auto"

@@ -156,9 +156,10 @@ class RunSession:
         Link(self.scenario.link, Codec(opts.node_offset))
         self.bus_session = BusSession(opts.bus)
         if not self.bus_session.spec.crosses_processes:
+            chosen = "" if opts.bus != "auto" else f" ({self.bus_session.reason}: virtual)"
             raise ConfigError(
-                f"--bus {opts.bus}: python-can's virtual bus lives inside one process and "
-                f"the run's nodes are processes; use --bus remote (or socketcan:vcan0)"
+                f"--bus {opts.bus}{chosen}: python-can's virtual bus lives inside one process "
+                f"and the run's nodes are processes; use --bus remote (or socketcan:vcan0)"
             )
         spec = str(self.bus_session.spec)
         self._message(logging.INFO, f"bus {spec} ({self.bus_session.reason})")

@@ -39,16 +39,17 @@ def _ecu(channel: str) -> subprocess.Popen:
 
 def test_the_example_ecu_drives_the_plant_to_the_set_point_and_ends_on_stop(tmp_path):
     out = tmp_path / "log"
+    csv, metrics_json = tmp_path / "run.csv", tmp_path / "metrics.json"
     args = ["run", "paper-a", "--node", "plant", "--bus", "remote",
             "--controller", "external:example", "--out", str(out),
-            "--csv", str(tmp_path / "run.csv"), "--metrics", str(tmp_path / "metrics.json")]  # fmt: skip
+            "--csv", str(csv), "--metrics", str(metrics_json)]  # fmt: skip
     plant = Cli(args)
     ecu = None
     try:
         line = plant.wait_line("drillbench run: bus remote:ws://127.0.0.1:")
         channel = re.search(r"ws://127\.0\.0\.1:\d+/", line).group(0)
         ecu = _ecu(channel)
-        ecu_out, ecu_err = ecu.communicate(timeout=START_TIMEOUT_S + 300)
+        _, ecu_err = ecu.communicate(timeout=START_TIMEOUT_S + 300)
     finally:
         if ecu is not None and ecu.poll() is None:
             ecu.kill()
@@ -66,7 +67,7 @@ def test_the_example_ecu_drives_the_plant_to_the_set_point_and_ends_on_stop(tmp_
     assert run["controller"] == "external:example"
     assert json.loads(run["controller_origin"])["kind"] == "external"
     assert log["metadata"]["drillbench.result"]["status"] == "completed"
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    metrics = json.loads(metrics_json.read_text())
     assert metrics["controller"] == "external:example"
     assert metrics["bus"]["faults_plant"] == 0
     # The bench sent the set-point ahead of the plant (every 100 ms of the 100 s) and
@@ -76,7 +77,7 @@ def test_the_example_ecu_drives_the_plant_to_the_set_point_and_ends_on_stop(tmp_
 
     scenario = load_scenario("paper-a")  # stiff_pi, the ECU's law and gains
     want = simulate(scenario, wire=True)
-    got = np.genfromtxt(tmp_path / "run.csv", delimiter=",", names=True)
+    got = np.genfromtxt(csv, delimiter=",", names=True)
     assert len(got) == len(want.t_s) == 10000
     # The set-point reaches the ECU to 0.001 rad/s (0.0095 rpm), extrapolated between samples.
     np.testing.assert_allclose(got["omega_td_rpm"], rad_s_to_rpm(want.omega_td_rad_s), atol=0.1)
