@@ -9,6 +9,7 @@ relay stops reading a client in debt until :meth:`RelayClient.back_within`.
 from __future__ import annotations
 
 import re
+import select
 import socket
 import time
 from collections import deque
@@ -134,6 +135,20 @@ class RelayClient:
         self.queued[source] = size + len(data)
         return True
 
+    def goodbye(self, close_frame: bytes, timeout_s: float = 0.2) -> bool:
+        """Write what is queued for this client, then ``close_frame`` (a WebSocket close),
+        blocking at most ``timeout_s``; whether it all went out."""
+        self.fill_outbox(max_bytes=1 << 20)
+        self.outbox += close_frame
+        try:
+            self.sock.settimeout(timeout_s)  # bounded: a client that reads nothing
+            self.sock.sendall(self.outbox)
+        except OSError:
+            return False
+        finally:
+            self.outbox.clear()
+        return True
+
     def fill_outbox(self, max_bytes: int = 1 << 16) -> None:
         """Move queued frames to the outbox, one per sender in turn."""
         out, queues, queued = self.outbox, self.queues, self.queued
@@ -190,3 +205,18 @@ class IdOwners:
             if self._owner.get(key) is client:
                 del self._owner[key]
         client.owned.clear()
+
+
+def await_close_replies(clients: list[RelayClient], timeout_s: float = 0.5) -> None:
+    """Until each client has answered a close and shut its side (EOF), bounded: a socket
+    closed under a client's close reply would fail that reply (ENOTCONN)."""
+    waiting = {c.sock: c for c in clients}
+    deadline = time.monotonic() + timeout_s
+    while waiting and (left := deadline - time.monotonic()) > 0:
+        ready, _, _ = select.select(list(waiting), [], [], left)
+        for sock in ready:
+            try:
+                if not sock.recv(4096):
+                    del waiting[sock]
+            except OSError:
+                del waiting[sock]

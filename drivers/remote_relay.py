@@ -30,7 +30,6 @@ import heapq
 import itertools
 import json
 import logging
-import select
 import selectors
 import socket
 import struct
@@ -40,7 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from drivers.loopback import LOOPBACK, ServedInThread, check_loopback
-from drivers.relay_clients import IdOwners, RelayClient, RelayLimits
+from drivers.relay_clients import IdOwners, RelayClient, RelayLimits, await_close_replies
 from drivers.relay_messages import (
     REASONS,
     CanFrame,
@@ -166,43 +165,14 @@ class RelayServer:
         An upgraded client is sent what is queued for it and a WebSocket close (1001, going
         away) first, so it sees the relay end cleanly rather than its socket drop (1006).
         """
-        leaving = [c for c in self._clients if c.upgraded and self._goodbye(c)]
-        self._await_close_replies(leaving)
+        close = frame_bytes(_CLOSE, struct.pack(">H", 1001) + b"relay closing")
+        await_close_replies([c for c in self._clients if c.upgraded and c.goodbye(close)])
         for client in list(self._clients):
             self._drop(client)
         with contextlib.suppress(KeyError, ValueError):
             self._sel.unregister(self._listen)
         self._listen.close()
         self._sel.close()
-
-    @staticmethod
-    def _goodbye(client: RelayClient, timeout_s: float = 0.2) -> bool:
-        """What is queued for ``client``, then a close (1001); whether it went out."""
-        client.fill_outbox(max_bytes=1 << 20)
-        client.outbox += frame_bytes(_CLOSE, struct.pack(">H", 1001) + b"relay closing")
-        try:
-            client.sock.settimeout(timeout_s)  # bounded: a client that reads nothing
-            client.sock.sendall(client.outbox)
-        except OSError:
-            return False
-        finally:
-            client.outbox.clear()
-        return True
-
-    @staticmethod
-    def _await_close_replies(clients: list[RelayClient], timeout_s: float = 0.5) -> None:
-        """Until each client has answered the close and shut its side (EOF), bounded: a
-        socket closed under a client's close reply would fail that reply (ENOTCONN)."""
-        waiting = {c.sock: c for c in clients}
-        deadline = time.monotonic() + timeout_s
-        while waiting and (left := deadline - time.monotonic()) > 0:
-            ready, _, _ = select.select(list(waiting), [], [], left)
-            for sock in ready:
-                try:
-                    if not sock.recv(4096):
-                        del waiting[sock]
-                except OSError:
-                    del waiting[sock]
 
     def stats(self) -> dict[str, Any]:
         """What the relay did so far.
