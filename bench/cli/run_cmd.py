@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--bus",
         default="auto",
         metavar="SPEC",
-        help="auto (vcan0/can0 when up, else remote), socketcan:vcan0, remote, "
+        help="auto (python-can's configuration: CAN_INTERFACE, ~/.canrc; else vcan0/can0 "
+        "when up; else remote), socketcan:vcan0, remote, "
         "remote:127.0.0.1:PORT, virtual:NAME (one process only: not for run), "
         "NAME:CHANNEL,key=value (other python-can interfaces) (default: auto)",
     )
