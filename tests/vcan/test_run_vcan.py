@@ -112,35 +112,3 @@ def test_candump_and_cantools_decode_a_live_run(tmp_path):
     assert all("torque:" in f and "Nm" in f for f in cmds)
     assert any("mode: TORQUE" in f for f in cmds)
     assert any("HEARTBEAT_PLANT(" in f and "state: RUNNING" in f for f in frames)
-
-
-def test_the_example_ecu_over_vcan0_gets_the_set_point_and_ends_on_stop(tmp_path):
-    """The example ECU (its own process, python-can's socketcan interface) against the
-    plant alone: the same contract as on the relay (tests/bench/session/test_external_ecu.py)."""
-    ecu_script = Path(__file__).resolve().parents[2] / "examples" / "external_ecu" / "ecu.py"
-    ecu = subprocess.Popen(
-        [sys.executable, str(ecu_script), "--interface", "socketcan", "--channel", CHANNEL,
-         "--timeout-s", str(START_TIMEOUT_S * 3)],
-        stderr=subprocess.PIPE,
-        text=True,
-    )  # fmt: skip
-    out, csv = tmp_path / "ecu", tmp_path / "ecu.csv"
-    try:
-        code = main(
-            ["run", "paper-a", "--node", "plant", "--controller", "external:example",
-             "--bus", f"socketcan:{CHANNEL}", "--duration", DURATION, "--out", str(out),
-             "--csv", str(csv), "--quiet", "--start-timeout", str(START_TIMEOUT_S * 3)]
-        )  # fmt: skip
-        _, err = ecu.communicate(timeout=START_TIMEOUT_S * 3)
-    finally:
-        if ecu.poll() is None:
-            ecu.kill()
-    assert code == 0
-    assert ecu.returncode == 0, err
-    assert f"BENCH_CTRL STOP after step {STEPS - 1}: {STEPS} commands, 0 faults" in err, err
-    log = read_log(out / "run.mcap")
-    assert log["metadata"]["drillbench.run"]["controller"] == "external:example"
-    want = simulate(load_scenario("paper-a"), float(DURATION), wire=True)
-    got = np.genfromtxt(csv, delimiter=",", names=True)
-    np.testing.assert_allclose(got["omega_td_rpm"], want.omega_td_rad_s * 60 / (2 * np.pi),
-                               atol=0.1)  # fmt: skip
