@@ -59,10 +59,11 @@ def test_c_residual_below_5_rpm(name):
 @pytest.mark.parametrize(
     ("name", "option"), [("ztorque_ff", "wave_prediction"), ("mid", "wave_absorption")]
 )
-def test_the_predicted_wave_is_what_brings_c_below_5_rpm(name, option):
+def test_the_predicted_wave_at_least_halves_c_first_plateau_ring(name, option):
     """C: the rule turns the option on (a release on a string with friction; for MID, with
-    its feedback low-passed by the file); forced off, the first plateau rings at 5 rpm or
-    more (test_wave_predictor.py, test_mid_absorption.py)."""
+    its feedback low-passed by the file); forced off, the first plateau rings at least twice
+    as much (test_wave_predictor.py, test_mid_absorption.py).  Since the cell coupling the
+    plain ztorque_ff rings at 4.5 rpm there, inside C's 5 rpm, and 1.0 with the prediction."""
     from bench.session.build import build_controller
 
     params = dr_params("paper-c", name)
@@ -73,7 +74,7 @@ def test_the_predicted_wave_is_what_brings_c_below_5_rpm(name, option):
     _, with_it = closed_loop("paper-c", name, params)
     _, plain = closed_loop("paper-c", name, without)
     first = [m["windows"][0]["residual_osc_rpm"] for m in (with_it, plain)]
-    assert first[0] < 5.0 <= first[1], (summary(with_it), summary(plain))
+    assert first[0] < 5.0 and 2.0 * first[0] <= first[1], (summary(with_it), summary(plain))
     assert with_it["stick_slip_events"] == 0
 
 
