@@ -60,8 +60,22 @@ import numpy as np
 
 from bench.errors import ConfigError, InputError, SimulationError
 from bench.units import NS_PER_S
+from plant_emulator import kernel
 from plant_emulator.drive import Drive
+from plant_emulator.kernel import friction_projection
 from plant_emulator.params import DriveParams, StringParams, junction_coefficients
+
+__all__ = [
+    "CELL_COUPLING",
+    "DrillStringPlant",
+    "Grid",
+    "PlantOutput",
+    "PlantState",
+    "Profile",
+    "friction_projection",
+    "junction_coefficients",
+    "make_grid",
+]
 
 #: Default cell coupling: the share of the speed difference of two neighbouring sliding
 #: cells removed in a step is ``CELL_COUPLING`` for the alternating pattern (the module
@@ -113,33 +127,6 @@ def make_grid(string: StringParams, period_s: float, cells: int = 500) -> Grid:
     n = counts(m)
     lengths = tuple(k * s.wave_speed_m_s * dt for k, s in zip(n, string.sections, strict=True))
     return Grid(dt_s=dt, substeps_per_period=m, cells=n, effective_lengths_m=lengths)
-
-
-def friction_projection(
-    omega_star: np.ndarray, static_dw: np.ndarray, kinetic_dw: np.ndarray, omega_c_rad_s: float
-) -> np.ndarray:
-    """Speed change that side-force friction makes in one step (the inclusion per cell).
-
-    Parameters
-    ----------
-    omega_star : ndarray
-        Cell speeds after transport and damping, rad/s.
-    static_dw, kinetic_dw : ndarray
-        Largest speed change static and kinetic friction can make in one step, rad/s.
-    omega_c_rad_s : float
-        Threshold below which the static inclusion applies, rad/s.
-
-    Returns
-    -------
-    ndarray
-        The change to subtract from ``omega_star``: in the static band it is whatever
-        holds the cell still, up to ``static_dw``; above it, ``kinetic_dw`` against the
-        motion.  Never more than the speed itself, so friction never reverses a cell.
-    """
-    speed = np.abs(omega_star)
-    held = np.clip(omega_star, -static_dw, static_dw)
-    sliding = np.copysign(np.minimum(kinetic_dw, speed), omega_star)
-    return np.where(speed <= omega_c_rad_s, held, sliding)
 
 
 @dataclass(frozen=True, slots=True)
@@ -278,14 +265,19 @@ class DrillStringPlant:
         # trapezoidal coupling of the top drive and the BHA to the string, per half step
         self._h_top = 0.5 * self.dt_s * self._zeta_top / string.top_drive_inertia_kgm2
         self._h_bha = 0.5 * self.dt_s * self._zeta_bottom / string.bha_inertia_kgm2
-        self._junctions = []
+        junctions = []
         for i in range(len(sec) - 1):
             z = sec[i + 1].impedance_nms / sec[i].impedance_nms
-            self._junctions.append(
+            junctions.append(
                 (int(self._ends[i]), int(self._starts[i + 1]), *junction_coefficients(z))
             )
-        self._implicit_damping = 1.0 / (1.0 + 0.5 * string.damping_per_s * self.dt_s)
+        self._junction_cells = np.array([j[:2] for j in junctions], np.int64).reshape(-1, 2)
+        self._junction_coefficients = np.array([j[2:] for j in junctions]).reshape(-1, 4)
+        implicit_damping = 1.0 / (1.0 + 0.5 * string.damping_per_s * self.dt_s)
         f = string.friction
+        nothing = np.zeros(0)
+        self._half_static_dw = self._half_kinetic_dw = self._face_weight = nothing
+        omega_c = 0.0
         if f is not None:
             radius = np.array([s.outer_radius_m for s in sec])[idx]
             fn = f.normal_force.at(self.x_cells)
@@ -294,26 +286,30 @@ class DrillStringPlant:
             # each half of the trapezoidal source step may use half the capacity
             self._half_static_dw = 0.5 * static_dw
             self._half_kinetic_dw = 0.5 * per_cell * f.mu_kinetic
-            self._omega_c = f.omega_c_rad_s
-            self._grips = static_dw > 0  # cells with no side force cannot stick
+            omega_c = f.omega_c_rad_s
+            grips = static_dw > 0  # cells with no side force cannot stick
             self.static_torque_cells_nm = radius * f.mu_static * fn * self.dx_cells
             self.kinetic_torque_cells_nm = radius * f.mu_kinetic * fn * self.dx_cells
             # faces between two cells with side force in one section carry the coupling
             same_section = idx[:-1] == idx[1:]
-            faces = same_section & self._grips[:-1] & self._grips[1:]
-            self._face_weight = 0.25 * coupling * faces if coupling > 0 and faces.any() else None
-            self._flux = np.empty(total - 1)
-            self._face_held = np.empty(total - 1, bool)
-            self._loss = np.empty(total)
-            self._change = np.empty(total)
+            faces = same_section & grips[:-1] & grips[1:]
+            if coupling > 0 and faces.any():
+                self._face_weight = 0.25 * coupling * faces
         else:
-            self._half_static_dw = None
-            self._face_weight = None
             self.static_torque_cells_nm = np.zeros(total)
             self.kinetic_torque_cells_nm = np.zeros(total)
         self._has_source = f is not None or string.damping_per_s > 0
+        self._flags = (self._has_source, f is not None, len(self._face_weight) > 0)
+        scalars = np.zeros(7)
+        scalars[kernel.DT] = self.dt_s
+        scalars[kernel.H_TOP] = self._h_top
+        scalars[kernel.H_BHA] = self._h_bha
+        scalars[kernel.ZETA_TOP] = self._zeta_top
+        scalars[kernel.I_TD] = string.top_drive_inertia_kgm2
+        scalars[kernel.DAMPING] = implicit_damping
+        scalars[kernel.OMEGA_C] = omega_c
+        self._scalars = scalars
         self.drive = Drive(drive, self.dt_s) if drive is not None else None
-        self._w = np.empty(total)
         self.state = PlantState(
             alpha=np.zeros(total),
             beta=np.zeros(total),
@@ -358,15 +354,15 @@ class DrillStringPlant:
         st = self.state
         drive = self.drive
         if drive is None:
-            for _ in range(k):
-                self._substep(tau)
+            finite = self._advance(k, tau)
             st.tau_motor_nm = tau
         else:
             r, u = st.drive_reference_nm, st.drive_torque_nm
             first = spread = 0.0
+            finite = True
             for i in range(k):
                 r, u, mean = drive.advance(r, u, tau, st.omega_td_rad_s)
-                self._substep(mean)
+                finite = self._advance(1, mean) and finite
                 if i == 0:
                     first = mean
                 else:
@@ -376,12 +372,9 @@ class DrillStringPlant:
             st.tau_motor_nm = first + spread / k
         st.tau_command_nm = tau
         if self._has_source:
-            st.disturbance_nm = self._last_disturbance()
-        if not (
-            math.isfinite(st.omega_td_rad_s)
-            and math.isfinite(st.omega_dh_rad_s)
-            and np.isfinite(st.alpha).all()
-        ):
+            # source torque of each cell = inertia × 2·(half-step speed change) / dt
+            st.disturbance_nm = 2.0 * float(np.dot(self._cell_inertia, st.half_source)) / self.dt_s
+        if not (finite and math.isfinite(st.omega_td_rad_s) and math.isfinite(st.omega_dh_rad_s)):
             raise SimulationError(f"plant: state became non-finite at t={self.t_s:.6f} s")
         return self.output()
 
@@ -395,7 +388,7 @@ class DrillStringPlant:
             omega_dh_rad_s=st.omega_dh_rad_s,
             tau_motor_nm=st.tau_motor_nm,
             disturbance_nm=st.disturbance_nm,
-            stuck_fraction=float(st.stuck.mean()),
+            stuck_fraction=np.count_nonzero(st.stuck) / st.stuck.size,
             tau_command_nm=st.tau_command_nm,
         )
 
@@ -436,84 +429,17 @@ class DrillStringPlant:
         st.omega_td_rad_s = st.omega_dh_rad_s = float(omega_rad_s)
 
     # ------------------------------------------------------------------ numerics
-    def _substep(self, u: float) -> None:
+    def _advance(self, steps: int, torque_nm: float) -> bool:
+        """``steps`` time steps of ``torque_nm`` (:func:`plant_emulator.kernel.advance`);
+        whether the invariants stayed finite."""
         st = self.state
-        a, b = st.alpha, st.beta
-        dt = self.dt_s
-        if self._has_source:
-            # explicit half of the last step's source, applied along the characteristics
-            a -= st.half_source
-            b -= st.half_source
-        beta_top = float(b[0])
-        alpha_bottom = float(a[-1])
-        arrivals = [(float(a[e]), float(b[s])) for e, s, *_ in self._junctions]
-        a[1:] = a[:-1]
-        b[:-1] = b[1:]
-
-        i_td = self.string.top_drive_inertia_kgm2
-        h = self._h_top
-        w_old = st.omega_td_rad_s
-        w_new = (w_old * (1 - h) + dt * (u + self._zeta_top * beta_top) / i_td) / (1 + h)
-        w_mid = 0.5 * (w_old + w_new)
-        a[0] = 2 * w_mid - beta_top
-        st.omega_td_rad_s = w_new
-        st.tau_td_nm = self._zeta_top * (w_mid - beta_top)
-
-        h = self._h_bha
-        v_old = st.omega_dh_rad_s
-        v_new = (v_old * (1 - h) + 2 * h * alpha_bottom) / (1 + h)
-        b[-1] = (v_old + v_new) - alpha_bottom
-        st.omega_dh_rad_s = v_new
-
-        for (end, start, a1, a2, a3, a4), (a_in, b_in) in zip(
-            self._junctions, arrivals, strict=True
-        ):
-            a[start] = a1 * a_in + a2 * b_in
-            b[end] = a3 * a_in + a4 * b_in
-
-        st.substeps += 1
-        if self._has_source:
-            self._sources(a, b)
-
-    def _sources(self, a: np.ndarray, b: np.ndarray) -> None:
-        h = self.state.half_source
-        w = self._w
-        np.add(a, b, out=w)
-        w *= 0.5  # ω*: speed after transport and the explicit half of the source
-        if self._face_weight is not None:
-            self._couple(w)
-        if self._half_static_dw is not None:
-            friction = friction_projection(
-                w, self._half_static_dw, self._half_kinetic_dw, self._omega_c
-            )
-            self.state.stuck = (friction == w) & self._grips  # held exactly still
-            np.subtract(w, friction, out=h)
-        else:
-            h[:] = w
-        h *= self._implicit_damping  # ω_new
-        np.subtract(w, h, out=h)  # the implicit half: ω* − ω_new
-        if self._face_weight is not None:
-            change = np.add(h, self._loss, out=self._change)  # and the coupling's
-            a -= change
-            b -= change
-        else:
-            a -= h
-            b -= h
-
-    def _couple(self, w: np.ndarray) -> None:
-        # momentum flux between neighbouring sliding cells (module docstring), in place
-        flux = self._flux
-        np.subtract(w[1:], w[:-1], out=flux)
-        flux *= self._face_weight
-        stuck = self.state.stuck
-        np.logical_or(stuck[:-1], stuck[1:], out=self._face_held)
-        np.copyto(flux, 0.0, where=self._face_held)
-        loss = self._loss  # speed each cell gives up: flux[i-1] - flux[i] (flux[i] flows into i)
-        loss[0] = 0.0
-        loss[1:] = flux
-        loss[:-1] -= flux
-        w -= loss  # α and β lose it too, with the implicit half of the source (_sources)
-
-    def _last_disturbance(self) -> float:
-        # source torque of each cell = inertia × 2·(half-step speed change) / dt
-        return 2.0 * float(np.dot(self._cell_inertia, self.state.half_source)) / self.dt_s
+        has_source, friction, coupling = self._flags
+        w_td, w_dh, tau_td, finite = kernel.advance(
+            st.alpha, st.beta, st.half_source, st.stuck, steps, torque_nm,
+            st.omega_td_rad_s, st.omega_dh_rad_s, self._scalars, self._junction_cells,
+            self._junction_coefficients, self._half_static_dw, self._half_kinetic_dw,
+            self._face_weight, has_source, friction, coupling,
+        )  # fmt: skip
+        st.omega_td_rad_s, st.omega_dh_rad_s, st.tau_td_nm = w_td, w_dh, tau_td
+        st.substeps += steps
+        return finite
