@@ -20,6 +20,7 @@ from bench.output import write_json
 #: name -> "module:function"
 BENCHMARKS: dict[str, str] = {
     "plant": "bench.perf.plant:run",
+    "loop": "bench.perf.loop:run",
     "controllers": "bench.perf.controllers:run",
     "can-lockstep": "bench.perf.can:lockstep_rows",
     "can-load": "bench.perf.can:bus_load_rows",

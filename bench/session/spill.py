@@ -5,11 +5,16 @@ block late), and read whole only at the end.  So :class:`SpilledColumns` keeps t
 blocks of :data:`BLOCK_STEPS` steps in memory and appends older ones to an anonymous
 temporary file; :meth:`SpilledColumns.read` brings everything back.  A 24 h run at 100 Hz
 keeps ~2 blocks in memory during the run instead of 8.6 million rows.
+
+A row is kept as it was put (its tuple or mapping, appended to a list) and written into
+the block arrays a block at a time: a step costs a list append, not an array write per
+column.
 """
 
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Mapping, Sequence
 from typing import IO
 
 import numpy as np
@@ -29,10 +34,19 @@ class SpilledColumns:
         The columns' type (NaN fill for floats, 0 for integers).
     block_steps : int
         Steps per block.
+    fields : tuple of int, optional
+        Where each name's value sits in a row given as a tuple (default: in order, from
+        the first), so a record such as a :class:`~bench.session.rows.PlantRow` can be
+        put as it is.
     """
 
     def __init__(
-        self, names: tuple[str, ...] = (), dtype: type = np.float64, block_steps: int = BLOCK_STEPS
+        self,
+        names: tuple[str, ...] = (),
+        dtype: type = np.float64,
+        block_steps: int = BLOCK_STEPS,
+        *,
+        fields: tuple[int, ...] | None = None,
     ) -> None:
         self.names: list[str] = list(names)
         self._index = {name: i for i, name in enumerate(self.names)}
@@ -44,6 +58,11 @@ class SpilledColumns:
         self._file: IO[bytes] | None = None
         self._on_disk: list[tuple[int, int, int]] = []  # (block, offset, names then)
         self._first_in_memory = 0
+        self._fields = tuple(fields) if fields is not None else None
+        # rows not yet in a block, all of one shape: a tuple's length, or a mapping's names
+        self._rows: list[tuple] = []
+        self._steps: list[int] = []
+        self._shape: int | tuple[str, ...] | None = None
 
     def _new_block(self, b: int) -> np.ndarray:
         block = np.full((len(self.names), self.block_steps), self.fill, self.dtype)
@@ -53,25 +72,57 @@ class SpilledColumns:
             self._spill(old)
         return block
 
-    def put(self, k: int, values: dict[str, float] | tuple[float, ...]) -> None:
-        """Row ``k``: a value per name (a tuple in :attr:`names` order, or a mapping)."""
-        b, i = divmod(k, self.block_steps)
-        if b < self._first_in_memory:
-            return  # already on disk: a row this late is dropped (see the docstring)
-        block = self._blocks.get(b)
-        if block is None:
-            block = self._new_block(b)
-        if isinstance(values, dict):
-            index = self._index
-            for name, value in values.items():
-                row = index.get(name)
-                if row is None:
-                    row = self._add(name)
-                    block = self._blocks[b]
-                block[row, i] = value
+    def put(self, k: int, values: Mapping[str, float] | tuple[float, ...]) -> None:
+        """Row ``k``: a value per name (a tuple in :attr:`names` order, or a mapping).
+
+        A mapping's values are taken now (a tuple is kept as it is); both are written into
+        their block later, a block's worth at a time.
+        """
+        if isinstance(values, tuple):
+            shape: int | tuple[str, ...] = len(values)
         else:
-            block[: len(values), i] = values
-        self._filled[b][i] = True
+            shape = tuple(values)
+            values = tuple(values.values())
+        if shape != self._shape:
+            self._write_rows()
+            self._shape = shape
+        self._rows.append(values)
+        self._steps.append(k)
+        if len(self._rows) >= self.block_steps:
+            self._write_rows()
+
+    def _write_rows(self) -> None:
+        """The rows put since the last call, into their blocks, in the order put."""
+        rows, steps, shape = self._rows, self._steps, self._shape
+        if not rows:
+            return
+        self._rows, self._steps = [], []
+        if isinstance(shape, tuple):  # a mapping's names: its values in that order
+            columns = [self._index[n] if n in self._index else self._add(n) for n in shape]
+            picks: Sequence[int] = range(len(shape))
+        else:
+            picks = self._fields if self._fields is not None else range(shape)
+            columns = list(range(len(picks)))
+        ks = np.array(steps, dtype=np.int64)
+        by_field = list(zip(*rows, strict=True))
+        table = np.array([by_field[p] for p in picks], self.dtype).reshape(len(picks), len(rows))
+        if len(set(steps)) < len(steps):  # a step put twice: row by row, the later wins
+            for j in range(len(rows)):
+                self._write(ks[j : j + 1], columns, table[:, j : j + 1])
+        else:
+            self._write(ks, columns, table)
+
+    def _write(self, ks: np.ndarray, columns: list[int], table: np.ndarray) -> None:
+        blocks, index = np.divmod(ks, self.block_steps)
+        for b in sorted(set(blocks.tolist())):
+            if b < self._first_in_memory:
+                continue  # already on disk: a row this late is dropped (see the docstring)
+            if b not in self._blocks:
+                self._new_block(b)
+            here = blocks == b
+            i = index[here]
+            self._blocks[b][np.ix_(columns, i)] = table[:, here]
+            self._filled[b][i] = True
 
     def _add(self, name: str) -> int:
         self._index[name] = len(self.names)
@@ -94,6 +145,7 @@ class SpilledColumns:
 
     def read(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Every step filled so far (ascending) and each column at those steps."""
+        self._write_rows()
         n, names = self.block_steps, len(self.names)
         parts: list[tuple[int, np.ndarray, np.ndarray]] = []
         for b, offset, rows in self._on_disk:

@@ -70,12 +70,15 @@ class StepTable:
         self.recorder = recorder
         self.period_s = scenario.control_period_s
         self.period_ns = round(self.period_s * NS_PER_S)
-        self._plant = SpilledColumns(_PLANT)
+        # the rows are put as they come: each column's place in its record
+        self._plant = SpilledColumns(_PLANT, fields=_fields(PlantRow, _PLANT))
         self._applied = SpilledColumns(("tau_motor_nm",))
         #: The last plant row, its truth not yet recorded: it waits for its applied torque.
         self._pending: PlantRow | None = None
-        self._controller = SpilledColumns(_CONTROLLER)
-        self._compute = SpilledColumns(("compute_ns",), np.int64)
+        self._controller = SpilledColumns(_CONTROLLER, fields=_fields(ControllerRow, _CONTROLLER))
+        self._compute = SpilledColumns(
+            ("compute_ns",), np.int64, fields=_fields(ControllerRow, ("compute_ns",))
+        )
         self._internals = SpilledColumns()
         self._plant_done = 0
         self.latest: PlantRow | ControllerRow | None = None
@@ -93,11 +96,7 @@ class StepTable:
         """
         k = row.step
         self._settle(k, row.tau_motor_meas_nm)
-        self._plant.put(
-            k,
-            (row.t_s, row.omega_td_rad_s, row.omega_dh_rad_s, row.tau_td_nm, row.torque_nm,
-             row.disturbance_nm, row.stuck_fraction),
-        )  # fmt: skip
+        self._plant.put(k, row)
         self.plant_rows += 1
         self._plant_done = max(self._plant_done, k + 1)
         self.latest = row
@@ -152,14 +151,10 @@ class StepTable:
         if k < 0:
             return
         if not self.plant_rows:  # only a run without a plant's rows builds its table from these
-            self._controller.put(
-                k,
-                (row.t_s, row.omega_td_rad_s, row.omega_dh_rad_s, row.tau_td_nm,
-                 row.tau_motor_nm, row.disturbance_nm, row.torque_nm),
-            )  # fmt: skip
-        self._compute.put(k, (row.compute_ns,))
+            self._controller.put(k, row)
+        self._compute.put(k, row)
         if terms:
-            self._internals.put(k, dict(terms))
+            self._internals.put(k, terms)  # its values taken now
         self.controller_rows += 1
         self._controller_done = max(self._controller_done, k + 1)
         if self.plant_rows == 0:
@@ -244,6 +239,11 @@ class StepTable:
             internals=internals,
             completed=completed,
         )
+
+
+def _fields(record: type, names: tuple[str, ...]) -> tuple[int, ...]:
+    """Where each of ``names`` sits in the named tuple ``record``."""
+    return tuple(record._fields.index(name) for name in names)
 
 
 def _at(steps: np.ndarray, have: np.ndarray, cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
