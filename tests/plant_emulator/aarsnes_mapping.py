@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from tests.plant_emulator.aarsnes_shor import WELL_B, Parameters, effective_damping_per_s
+from plant_emulator.reference.aarsnes_shor import WELL_B, Parameters, effective_damping_per_s
 
 #: MAIN.m's (MD m, mu, fRat, oThres rad/s) for Well B.
 WELL_B_ARGS = (2500.0, 0.3, 0.65, 1.5)

@@ -1,6 +1,6 @@
 """The plant against the field-validated model: Aarsnes & Shor's code on their Well B.
 
-The reference is a faithful port of their code (tests/plant_emulator/aarsnes_shor.py); our
+The reference is a faithful port of their code (plant_emulator/reference/aarsnes_shor.py); our
 side runs the shipped scenario files through :func:`simulate`, as ``drillbench simulate``
 does.  docs/plant/aarsnes-shor.md has the tables, the mapping and their code's quirks.
 
@@ -22,13 +22,7 @@ import pytest
 from bench.config import build_scenario, load_scenario, rpm_to_rad_s
 from bench.session.build import build_plant
 from bench.session.loop import simulate
-from tests.plant_emulator.aarsnes_mapping import (
-    WELL_B_ARGS,
-    WELL_H,
-    WELL_H_ARGS,
-    scenario_document,
-)
-from tests.plant_emulator.aarsnes_shor import (
+from plant_emulator.reference.aarsnes_shor import (
     WELL_B,
     Parameters,
     basic_analytics,
@@ -37,6 +31,12 @@ from tests.plant_emulator.aarsnes_shor import (
     run_open_loop,
     sub_steps,
     torsional_wave_step,
+)
+from tests.plant_emulator.aarsnes_mapping import (
+    WELL_B_ARGS,
+    WELL_H,
+    WELL_H_ARGS,
+    scenario_document,
 )
 from tests.plant_emulator.stick_slip_cycles import break_off_torque_nm, cycle_figures
 

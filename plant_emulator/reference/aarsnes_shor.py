@@ -4,7 +4,8 @@ Source: repository Open-Source-Drilling-Community/Aarsnes-and-Shor-Torsional-Mod
 ``MAIN.m``, ``parameters_WellB.m`` and ``torsionalWaveStep.m`` (commit 75afae4), checked
 line by line against the Python port of its pull request 1 (``python/*.py``).  Their
 names are kept (``Palpha``, ``PThreshold``, ``p.f_tRat`` …) so the two read side by side.
-It is independent of :mod:`plant_emulator`: nothing here imports it.
+It is independent of the plant (:mod:`plant_emulator.model`): it imports nothing of it, and
+the plant imports nothing of it (the tests and ``drillbench perf plant`` do).
 
 What was generalised: ``parameters_WellB`` hard-codes Well B's numbers; here
 :class:`Parameters` takes them as arguments (its body is theirs) and
