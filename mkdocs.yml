@@ -103,6 +103,7 @@ nav:
       - Campaigns: background/campaigns.md
       - "After a run: replay, review, export, report": background/after-a-run.md
       - Benchmarks: background/benchmarks.md
+      - "Performance: where a step's time goes": performance.md
       - Departures from the paper: background/departures.md
   - Development:
       - Architecture: architecture.md

@@ -49,6 +49,8 @@ Numerics
   exactly over each time step; the top-drive update takes the torque's mean over the step.
   The output's ``tau_motor_nm`` is then the mean torque applied over the control period,
   ``tau_command_nm`` the command (docs/plant/drive-dynamics.md).
+
+The time steps run compiled, in :mod:`plant_emulator.kernel` (docs/performance.md).
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ relay), three processes on the bus (plant, controller, orchestrator) plus the re
   (START to the end) over recording off's; ``orchestrator_cpu_s`` what the orchestrator
   process spent (the recorder runs next to the lockstep ping-pong, so its CPU shows here
   more than in the wall time while a core is free);
-* the same MCAP case over python-can-remote's own server, for scale;
+* recording off and MCAP over python-can-remote's own server, the peer: ``vs_peer`` is the
+  relay's real-time factor over the server's in the same case;
 * a realtime run at 100 Hz with MCAP: the plant's wake-up lateness (jitter)
   percentiles and overruns.
 
@@ -81,6 +82,7 @@ def _lockstep_row(
         "jitter_p99_us": nan,
         "jitter_max_us": nan,
         "overruns": nan,
+        "vs_peer": nan,
     }
 
 
@@ -101,8 +103,11 @@ def run(args: argparse.Namespace) -> list[dict]:
                 got = _lockstep(case, sim_s, root / f"{i}-{len(best)}-{case[:4]}", "remote")
                 if case not in best or got["wall_s"] < best[case]["wall_s"]:
                     best[case] = got
+        legacy: dict[str, dict[str, Any]] = {}
         with RemoteServerProcess(impl="can-remote") as server:
-            legacy = _lockstep("MCAP", sim_s, root / "can-remote", f"remote:{server.url}")
+            for case in ("off", "MCAP"):
+                bus = f"remote:{server.url}"
+                legacy[case] = _lockstep(case, sim_s, root / f"can-remote-{case}", bus)
         rt_s = 5.0 if quick else 20.0
         realtime = _realtime(rt_s, root / "realtime")
     nan = float("nan")
@@ -111,10 +116,13 @@ def run(args: argparse.Namespace) -> list[dict]:
         b = best[case]
         name = f"lockstep, recording {case}" if case == "off" else f"lockstep, {case}"
         overhead = 100.0 * (b["wall_s"] / base - 1.0)
-        rows.append(_lockstep_row(name, "remote (relay)", sim_s, b, overhead))
-    rows.append(
-        _lockstep_row("lockstep, MCAP", "remote (python-can-remote server)", sim_s, legacy, nan)
-    )
+        row = _lockstep_row(name, "remote (relay)", sim_s, b, overhead)
+        if case in legacy:
+            row["vs_peer"] = b["realtime_factor"] / legacy[case]["realtime_factor"]
+        rows.append(row)
+    for case, got in legacy.items():
+        name = f"lockstep, recording {case}" if case == "off" else f"lockstep, {case}"
+        rows.append(_lockstep_row(name, "remote (python-can-remote server)", sim_s, got, nan))
     rows.append(
         {
             "case": f"realtime 100 Hz, MCAP ({realtime['priority'] or 'normal priority'})",
@@ -129,6 +137,7 @@ def run(args: argparse.Namespace) -> list[dict]:
             "jitter_p99_us": realtime["jitter_p99_us"],
             "jitter_max_us": realtime["jitter_max_us"],
             "overruns": realtime["overruns"],
+            "vs_peer": nan,
         }
     )
     return rows
