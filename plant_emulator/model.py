@@ -321,6 +321,8 @@ class DrillStringPlant:
             stuck=np.zeros(total, bool),
             half_source=np.zeros(total),
         )
+        # load the compiled kernel now (no time step), not in the first step of a run
+        self._advance(0, 0.0)
 
     # ------------------------------------------------------------------ public API
     @property
