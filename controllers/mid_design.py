@@ -50,7 +50,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from bench.errors import ConfigError
 from controllers.mid_neutral import check_budget, neutral_abscissa, neutral_alpha2
@@ -149,6 +148,8 @@ ROOT_SCAN_POINTS = 2000
 
 def _scan_roots(f, lo: float, hi: float, n: int = ROOT_SCAN_POINTS) -> list[float]:
     """Roots of a vectorised scalar function on [lo, hi]: sign changes, then Brent."""
+    from scipy.optimize import brentq  # scipy.optimize costs ~0.5 s: only when MID designs
+
     zs = np.linspace(lo, hi, n)
     values = f(zs)
     roots = []
