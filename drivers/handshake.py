@@ -217,6 +217,8 @@ class PlantRole(Role):
         self._last_alive: int | None = None
         self._last_echo: int | None = None  # the full step of the last accepted command
         self._accepted: dict[int, bytes] = {}  # step -> bytes of the command accepted
+        #: step -> answers to the plant's own retries still expected (the same bytes again)
+        self._retried: dict[int, int] = {}
         self._echo_modulo = port.codec.spec("TORQUE_CMD").step_modulo or SEQ_MODULO
         self._clamp_warned: set[str] = set()
         port.on_fault = self._on_fault
@@ -251,6 +253,7 @@ class PlantRole(Role):
         self._last_alive = None
         self._last_echo = None
         self._accepted.clear()
+        self._retried.clear()
 
     def handle(self, frame: DecodedFrame, now_ns: int) -> None:
         if frame.name == "TORQUE_CMD":
@@ -274,14 +277,22 @@ class PlantRole(Role):
         self.commands_accepted += 1
         self._accepted[step] = frame.data
         self._accepted.pop(step - _HISTORY, None)
+        self._retried.pop(step - _HISTORY, None)
 
     def _answered_again(self, frame: DecodedFrame, step: int) -> bool:
         """Count a command for a step already answered (``repeated`` when it is the same
-        frame again, ``conflict`` when another sender's); False for a new step."""
+        frame again, ``conflict`` when another sender's); False for a new step.
+
+        The same frame again after the plant retried that step is the controller's answer
+        to the retry (from its cache): expected, not a fault."""
         data = self._accepted.get(step)
         if data is None:
             return False
-        if data == frame.data:
+        expected = self._retried.get(step, 0)
+        if data == frame.data and expected:
+            self._retried[step] = expected - 1
+            logger.debug("plant: step %d answered again (the answer to a retry)", step)
+        elif data == frame.data:
             self._sequence_fault(RepeatedFrameError, f"TORQUE_CMD answers step {step} again")
         else:
             self._sequence_fault(
@@ -440,6 +451,7 @@ class LockstepPlant(PlantRole):
             )
         self._tries += 1
         self.retries += 1
+        self._retried[self.k] = self._retried.get(self.k, 0) + 1
         logger.debug("plant: step %d unanswered, retry %d", self.k, self._tries)
         for msg in self._messages:
             self.port.resend(msg)

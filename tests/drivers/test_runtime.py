@@ -50,6 +50,41 @@ class Lossy(can.BusABC):
         super().shutdown()
 
 
+class Late(can.BusABC):
+    """A virtual bus that holds chosen received frames back until the same frame comes
+    again: a loaded machine, where the controller reads step k only after the plant's
+    retry of it."""
+
+    def __init__(self, channel, hold):
+        self._bus = can.Bus(interface="virtual", channel=channel)
+        self._hold = hold
+        self._held = {}
+        self._ready = []
+        super().__init__(channel)
+
+    def send(self, msg, timeout=None):
+        self._bus.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        if self._ready:
+            return self._ready.pop(0), False
+        msg = self._bus.recv(timeout)
+        if msg is None:
+            return None, False
+        key = (msg.arbitration_id, bytes(msg.data))
+        if key in self._held:  # the retry: the first one now, the retry next
+            self._ready.append(msg)
+            return self._held.pop(key), False
+        if self._hold(msg):
+            self._held[key] = msg
+            return None, False
+        return msg, False
+
+    def shutdown(self):
+        self._bus.shutdown()
+        super().shutdown()
+
+
 class Pair:
     """A plant and a controller node on one fresh virtual channel."""
 
@@ -176,6 +211,57 @@ def test_lost_commands_are_retried_without_stepping_the_law_twice(pairs):
     assert [r.torque_nm for r in pair.records] == [10.0 * k for k in range(100)]
     assert pair.calls == 100
     assert pair.ctrl.retries_answered == pair.plant.retries > 0
+
+
+def test_the_answer_to_a_retry_is_not_a_fault(pairs):
+    """The controller reads step k late, after the plant's retry of it: it answers both
+    (the second from its cache), and the plant takes the second answer as what it is."""
+    channel = f"late-{uuid.uuid4().hex[:8]}"
+    held = set()
+
+    def hold(msg):  # the first PLANT_MEAS of every 7th step comes after its retry
+        if msg.arbitration_id != CODEC.frame_id("PLANT_MEAS"):
+            return False
+        key = bytes(msg.data)
+        if key not in held and (msg.data[6] & 0x0F) % 7 == 0:
+            held.add(key)
+            return True
+        return False
+
+    pair = pairs(
+        steps=100,
+        ctrl_bus=Late(channel, hold),
+        plant_bus=can.Bus(interface="virtual", channel=channel),
+        plant_kw={"retry_s": 0.005},
+    ).run()
+    assert [r.torque_nm for r in pair.records] == [10.0 * k for k in range(100)]
+    assert pair.calls == 100
+    assert pair.ctrl.retries_answered == pair.plant.retries >= len(held) > 0
+    assert pair.plant_port.faults.as_dict() == {} and pair.ctrl_port.faults.as_dict() == {}
+
+
+def test_a_command_repeated_without_a_retry_is_still_counted():
+    """The same TORQUE_CMD again for a step the plant never retried: ``repeated``."""
+    channel = f"rep-{uuid.uuid4().hex[:8]}"
+    plant_bus = can.Bus(interface="virtual", channel=channel)
+    other = can.Bus(interface="virtual", channel=channel)
+    try:
+        port = Port(plant_bus, CODEC, node="plant")
+        cfg = PlantConfig(period_s=PERIOD, steps=10, start="now", retry_s=60.0)
+        plant = plant_role(port, FakePlant(PERIOD), cfg)
+        loop = NodeLoop(plant)
+        loop.begin()
+        values = {"torque": 1.0, "seq_echo": 0, "mode": 1, "alive": 1}
+        data = CODEC.encode("TORQUE_CMD", values, step=0)
+        for _ in range(2):
+            other.send(can.Message(arbitration_id=CODEC.frame_id("TORQUE_CMD"), data=data,
+                                   is_extended_id=False))  # fmt: skip
+        for _ in range(20):
+            loop.poll(0)  # only polls: the retry is a minute away
+        assert plant.k == 1 and port.faults.as_dict() == {"repeated": 1}
+    finally:
+        plant_bus.shutdown()
+        other.shutdown()
 
 
 def test_missing_controller_stops_the_plant_naming_node_and_step():

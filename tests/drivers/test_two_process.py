@@ -90,8 +90,8 @@ def test_lockstep_latency_and_quantisation_are_exact(bus):
     records = p["records"]
     assert [r[0] for r in records] == list(range(steps))
     # A retry under load (no answer within retry_s) makes the controller answer twice:
-    # the plant counts the second answer as repeated; nothing else may happen.
-    assert set(p["faults"]) <= {"repeated"} and c["faults"] == {}
+    # the plant expects the second answer; no fault at all.
+    assert p["faults"] == {} and c["faults"] == {}
     for step, torque, *_ in records:
         assert torque / 5.0 == round(torque / 5.0), f"step {step}: {torque} not on the 5 N·m grid"
         if step < 5:

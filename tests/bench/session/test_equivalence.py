@@ -44,10 +44,10 @@ def test_lockstep_run_gives_the_simulate_rows(name):
         assert np.max(np.abs(ideal.omega_dh_rad_s - reference.omega_dh_rad_s)) > 1e-9
     assert outcome.faults["bench"] == {}
     bus = outcome.metrics["bus"]
-    # a loaded machine makes the plant send a step again; the controller's answer to the
-    # retry then reaches the plant twice ("repeated"): that and nothing else
-    assert bus["faults_controller"] == 0
-    assert bus["faults_plant"] == bus["faults"]["plant"].get("repeated", 0) <= bus["retries"]
+    # a loaded machine may make the plant send a step again: the controller's answer to
+    # the retry is expected, not a fault
+    assert bus["faults_controller"] == 0 and bus["faults_plant"] == 0
+    assert outcome.faults["plant"] == {} and outcome.faults["controller"] == {}
 
 
 def test_a_lockstep_run_with_drive_dynamics_gives_the_simulate_rows():
