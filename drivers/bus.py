@@ -267,9 +267,30 @@ def _can_bus(spec: BusSpec, **extra: Any) -> Any:
     return can.Bus(interface=spec.interface, channel=spec.channel, **kwargs)
 
 
+#: Receive buffer a SocketCAN member asks for, bytes: a member that falls behind (an
+#: orchestrator recording under emulation) loses frames once its socket's queue is full,
+#: and vcan has no flow control.  About 19 000 frames at the kernel's ~220 B per frame.
+RCVBUF_BYTES = 4 << 20
+#: Linux's SO_RCVBUFFORCE (asm-generic/socket.h; Python does not name it): beyond
+#: net.core.rmem_max, with CAP_NET_ADMIN.
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+
+
+def large_receive_buffer(sock: socket.socket, size: int = RCVBUF_BYTES) -> int:
+    """Ask for a receive buffer of ``size`` bytes on ``sock`` (``SO_RCVBUFFORCE`` where
+    permitted, else ``SO_RCVBUF``, which the kernel caps at ``net.core.rmem_max``); returns
+    what the kernel gave (it reports twice the size asked, its bookkeeping included)."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, size)
+    except OSError:  # not root (EPERM), or no such option
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
 def _open_socketcan(spec: BusSpec) -> Any:
     try:
-        return _can_bus(spec)
+        bus = _can_bus(spec)
     except Exception as err:  # python-can raises OSError, CanError, ValueError…
         status = socketcan_status(spec.channel or "vcan0")
         _, kernel = kernel_can_support()
@@ -279,6 +300,11 @@ def _open_socketcan(spec: BusSpec) -> Any:
             f"Create vcan0 with: {'; '.join(VCAN_SETUP)} (or use --bus remote where the "
             f"kernel has no CAN support)"
         ) from err
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket):
+        got = large_receive_buffer(sock)
+        logger.debug("socketcan:%s: receive buffer %d bytes", spec.channel, got)
+    return bus
 
 
 def _open_virtual(spec: BusSpec) -> Any:

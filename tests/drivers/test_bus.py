@@ -12,7 +12,16 @@ import pytest
 
 from bench.errors import BusError, ConfigError, UnknownNameError
 from drivers import bus as bus_mod
-from drivers.bus import VCAN_SETUP, BusSession, BusSpec, choose_auto, open_bus, socketcan_status
+from drivers.bus import (
+    RCVBUF_BYTES,
+    VCAN_SETUP,
+    BusSession,
+    BusSpec,
+    choose_auto,
+    large_receive_buffer,
+    open_bus,
+    socketcan_status,
+)
 from drivers.loopback import check_loopback
 from drivers.remote_server import RemoteServerProcess, RemoteServerThread
 from tests.proctable import listening_sockets
@@ -196,12 +205,32 @@ def test_remote_server_process_dies_with_its_stdin():
 def test_socketcan_vcan0_carries_frames():
     a, b = open_bus("socketcan:vcan0"), open_bus("socketcan:vcan0")
     try:
+        # a member that falls behind has room for thousands of frames (the VM runs as root:
+        # SO_RCVBUFFORCE; the kernel reports twice the size asked)
+        assert b.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= _rcvbuf_expected()
         a.send(can.Message(arbitration_id=0x120, data=b"abcdefgh", is_extended_id=False))
         got = b.recv(2.0)
     finally:
         a.shutdown()
         b.shutdown()
     assert got is not None and bytes(got.data) == b"abcdefgh"
+
+
+def _rcvbuf_expected() -> int:
+    """What a socket's SO_RCVBUF is at least after :func:`large_receive_buffer`: the size
+    asked for as root, else as much as net.core.rmem_max lets anyone have."""
+    if os.geteuid() == 0:
+        return RCVBUF_BYTES
+    with open("/proc/sys/net/core/rmem_max") as f:
+        return min(RCVBUF_BYTES, int(f.read()))
+
+
+def test_a_large_receive_buffer_is_asked_for_and_granted():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        before = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        got = large_receive_buffer(sock)
+        assert got == sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        assert got >= _rcvbuf_expected() and got > before
 
 
 class _PeerGoneBus(can.BusABC):
