@@ -68,8 +68,10 @@ NO_BUS = "none"
 HIL_BUSES = ("remote",)
 
 
-#: Outcome statuses.
+#: Outcome statuses (``disturbed``: a HIL case that saw frames of someone else on its bus,
+#: :mod:`bench.session.disturbance`; its verdict is ``error``).
 COMPLETED, ERROR, TIMEOUT, INTERRUPTED = "completed", "error", "timeout", "interrupted"
+DISTURBED = "disturbed"
 
 
 MCAP_NAME = "run.mcap"
@@ -143,11 +145,12 @@ class CaseOutcome:
     ----------
     case_id : str
         The case.
-    status : {"completed", "error", "timeout", "interrupted"}
+    status : {"completed", "disturbed", "error", "timeout", "interrupted"}
         ``completed``: the run reached its end and ``metrics`` hold; otherwise
-        ``error`` says why.
+        ``error`` says why (``disturbed``: what was seen on the bus; the metrics hold).
     metrics : dict, optional
-        :func:`bench.session.metrics.compute_metrics` of the run (``completed`` only).
+        :func:`bench.session.metrics.compute_metrics` of the run (``completed`` and
+        ``disturbed`` only).
     error : str, optional
         One line: the exception's type and message, or how the process ended.
     traceback : str, optional
@@ -241,11 +244,18 @@ def run_case(spec: CaseSpec, out_dir: Path | None) -> CaseOutcome:
             if out_dir is not None and (out_dir / MCAP_NAME).exists()
             else None,
         )
+    status, error = COMPLETED, None
+    if metrics.get("status") == DISTURBED:
+        from bench.session.disturbance import describe
+
+        status, error = DISTURBED, f"disturbed: {describe(metrics.get('disturbances') or {})}"
+    elif not metrics.get("completed", True):
+        status, error = ERROR, "the run ended before its last step"
     return CaseOutcome(
         spec.case_id,
-        COMPLETED if metrics.get("completed", True) else ERROR,
+        status,
         metrics=metrics,
-        error=None if metrics.get("completed", True) else "the run ended before its last step",
+        error=error,
         wall_s=time.monotonic() - start,
         steps=steps,
         frames=frames,

@@ -359,7 +359,9 @@ def junit_xml(
         elif v.verdict == XFAIL:
             ET.SubElement(tc, "skipped", {"message": v.message})
         elif v.verdict == ERROR:
-            kind = "Timeout" if r.outcome.status == "timeout" else "CaseError"
+            kind = {"timeout": "Timeout", "disturbed": "Disturbed"}.get(
+                r.outcome.status, "CaseError"
+            )
             node = ET.SubElement(
                 tc, "error", {"type": kind, "message": r.outcome.error or r.outcome.status}
             )

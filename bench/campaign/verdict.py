@@ -59,7 +59,8 @@ def evaluate(
 ) -> Verdict:
     """The verdict of a case from its outcome.
 
-    ``error`` for a run that did not complete (crash, timeout); else ``pass``/``fail``
+    ``error`` for a run that did not complete (crash, timeout) or was disturbed (frames of
+    someone else on its bus: its metrics are not the law's); else ``pass``/``fail``
     against the criteria, turned into ``xfail``/``xpass`` for an expected failure.
     """
     if status != "completed" or metrics is None:

@@ -57,8 +57,8 @@ DESCRIPTION = "drillbench: a hardware-in-the-loop test bench for stick-slip cont
 EPILOG = """\
 'drillbench COMMAND --help' tells more about each command.  A controller is a built-in
 name, an installed plugin, or a class of yours: --controller package.module:Class.
-Exit status: 0 success, 1 a run or a case failed, 2 bad usage or input, 130 Ctrl-C,
-143 SIGTERM."""
+Exit status: 0 success, 1 a run or a case failed, 2 bad usage or input, 3 a run
+disturbed by frames of someone else on its bus (run), 130 Ctrl-C, 143 SIGTERM."""
 
 
 class _Parser(argparse.ArgumentParser):

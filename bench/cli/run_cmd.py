@@ -3,7 +3,8 @@
 The orchestration is :mod:`bench.session.orchestrator`; this module parses, prints the live progress
 line, the metrics table and the log folder, and maps the outcome to the exit status:
 0 done, 1 a node failed (its error on one line), 2 bad input or a bus that cannot be
-opened (the reason and the fix), 130 Ctrl-C, 143 SIGTERM.
+opened (the reason and the fix), 3 the run was disturbed (frames of someone else on its
+bus: one line says what; 0 with ``--tolerate-disturbance``), 130 Ctrl-C, 143 SIGTERM.
 """
 
 from __future__ import annotations
@@ -96,6 +97,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="lockstep: how long a step may stay unanswered before the run stops with the "
         "node and the step named (default 10 s)",
+    )
+    parser.add_argument(
+        "--tolerate-disturbance",
+        action="store_true",
+        help="exit 0 for a disturbed run (frames of someone else on its bus; the log and "
+        "the metrics still say 'disturbed'): default exit 3",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress line, no table")
 
@@ -190,4 +197,18 @@ def run(args: argparse.Namespace) -> int:
             )
     if outcome.out_dir is not None:
         print("\n".join(log_lines(Path(outcome.out_dir))))
-    return 0
+    return _disturbed_exit(outcome, args.tolerate_disturbance)
+
+
+def _disturbed_exit(outcome, tolerate: bool) -> int:
+    """0, or the exit status of a disturbed run after one line saying what was seen."""
+    from bench.session.disturbance import DISTURBED, EXIT_DISTURBED, describe
+
+    if outcome.status != DISTURBED:
+        return 0
+    what = f"drillbench run: disturbed: {describe(outcome.disturbances)}"
+    if tolerate:
+        print(f"{what} (tolerated: --tolerate-disturbance)", file=sys.stderr)
+        return 0
+    print(f"{what} (exit {EXIT_DISTURBED}: --tolerate-disturbance accepts it)", file=sys.stderr)
+    return EXIT_DISTURBED

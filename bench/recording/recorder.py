@@ -373,6 +373,7 @@ class Recorder:
         sent_ns: int | None = None,
         sent_sim_ns: int | None = None,
         decoded: Mapping[str, Any] | None = None,
+        rejected: bool = False,
     ) -> None:
         """One CAN frame seen on the bus (a ``can.Message``), raw and decoded through the DBC.
 
@@ -390,13 +391,23 @@ class Recorder:
         decoded : mapping, optional
             Signal values already decoded (``drivers.codec.DecodedFrame.values``), to save
             decoding twice; decoded here with cantools otherwise.
+        rejected : bool
+            The receiver refused the frame (its length, a range or its CRC): it goes to
+            ``/can/raw`` only, never ``/can/decoded/``, which holds frames that decode by the
+            contract (the caller's ``/events`` entry says why it was refused).
         """
         log, pub = self._stamp(sim_ns, recv_ns, sent_ns, sent_sim_ns)
         self._frames += 1
-        self._queue(self._encode_frame, (msg, sim_ns, log, pub, decoded))
+        self._queue(self._encode_frame, (msg, sim_ns, log, pub, decoded, rejected))
 
     def _encode_frame(
-        self, msg: Any, sim_ns: int, log: int, pub: int, decoded: Mapping[str, Any] | None
+        self,
+        msg: Any,
+        sim_ns: int,
+        log: int,
+        pub: int,
+        decoded: Mapping[str, Any] | None,
+        rejected: bool = False,
     ) -> None:
         data = bytes(msg.data)
         body = self._raw.pack(
@@ -422,7 +433,7 @@ class Recorder:
                 self._channel_names[channel] = key
             body += key
         self._add(self._raw_id, log, pub, body)
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+        if rejected or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
         fid = msg.arbitration_id
         target = self._dbc.get(fid, False)

@@ -3,8 +3,9 @@
 Every frame the orchestrator's port sees passes :meth:`BusMonitor.tap`: it is counted,
 given the control step it belongs to (read off its sequence counter, or the latest step
 seen), recorded raw and decoded, and its fault, if any, counted by kind (the first few
-of each kind also go to ``/events``).  The nodes' heartbeats give their states and their
-own fault counts.
+of each kind also go to ``/events``, source ``bus``, kind the fault's).  A frame the
+codec refuses (length, range, CRC) is recorded raw only, never on ``/can/decoded/``.
+The nodes' heartbeats give their states and their own fault counts.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from bench.units import NS_PER_S
-from drivers.faults import IGNORED_KINDS
+from drivers.faults import DISTURBANCE_KINDS, IGNORED_KINDS
 from drivers.handshake import unwrap_step
 from drivers.runtime import NodeState
 
@@ -85,6 +86,7 @@ class BusMonitor:
     def tap(self, ev: Any) -> None:
         """One frame the port saw (a :class:`drivers.port.TapEvent`)."""
         frame = ev.frame
+        fault = ev.fault
         self.frames += 1
         sim_ns = self.step_of(frame, ev.monotonic_ns) * self.period_ns
         rec = self.recorder
@@ -94,10 +96,11 @@ class BusMonitor:
                 sim_ns,
                 recv_ns=ev.monotonic_ns,
                 decoded=frame.values if frame is not None else None,
+                # refused by the codec (length, range, CRC): not a frame of the contract
+                rejected=frame is None and fault is not None and fault.kind in DISTURBANCE_KINDS,
             )
         if frame is not None and frame.name in ("HEARTBEAT_PLANT", "HEARTBEAT_CONTROLLER"):
             self._heartbeat(frame, sim_ns)
-        fault = ev.fault
         if fault is not None and fault.kind not in IGNORED_KINDS:
             kind = fault.kind
             self.fault_counts[kind] = self.fault_counts.get(kind, 0) + 1

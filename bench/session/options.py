@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -120,7 +120,8 @@ class SessionResult:
         :func:`bench.session.metrics.compute_metrics` of it, plus ``bus`` and, in realtime,
         ``realtime`` (the plant's schedule statistics).
     status : str
-        ``completed``, ``interrupted`` or ``error``.
+        ``completed``, ``disturbed`` (see :mod:`bench.session.disturbance`), ``interrupted``
+        or ``error``.
     out_dir, mcap_path, rrd_path : Path, optional
         The log.
     bus : str
@@ -137,6 +138,8 @@ class SessionResult:
         One-line notices of the nodes (realtime priority).
     wall_s : float
         Wall time from START to the end, s.
+    disturbances : dict
+        What disturbed the run, by who saw it and kind (empty: nothing).
     """
 
     result: RunResult
@@ -152,3 +155,4 @@ class SessionResult:
     summaries: dict[str, dict[str, Any]]
     notices: list[str]
     wall_s: float
+    disturbances: dict[str, dict[str, int]] = field(default_factory=dict)

@@ -43,6 +43,7 @@ from bench.forking import signals_held
 from bench.result import RunResult
 from bench.session.bus_monitor import BusMonitor
 from bench.session.children import NodeChild, bus_fileno, fork_node
+from bench.session.disturbance import DISTURBED, assess, describe
 from bench.session.external import ExternalPeer
 from bench.session.node_child import FAULT_ENV, NODES, NodeJob
 from bench.session.options import RunOptions, SessionResult
@@ -500,6 +501,8 @@ class RunSession:
         completed = self.status == "completed" and all(
             c.done is not None for c in self.children.values()
         )
+        if "plant" in self.children:  # a plant told to STOP early is done, not complete
+            completed = completed and self.table.plant_rows >= self.steps
         return self.table.result(completed)
 
     def _metrics(self, result: RunResult) -> dict[str, Any]:
@@ -521,6 +524,8 @@ class RunSession:
             retries=c.get("retries", 0),
             log_warnings=self.log_warnings,
         )
+        relay = self.bus_session.relay_stats() if self.bus_session is not None else None
+        metrics["disturbances"] = assess(faults, relay)
         plant = self.children.get("plant")
         if self.realtime and plant is not None and plant.done and "schedule" in plant.done:
             s = plant.done["schedule"]
@@ -558,8 +563,14 @@ class RunSession:
                     source="plant",
                     kind="realtime",
                 )
+        found = metrics["disturbances"]
+        if found:  # whether or not the run reached its end (a foreign STOP ends it early)
+            self.status = DISTURBED
+            self._event(f"run disturbed: {describe(found)}", level="error", kind=DISTURBED)
+        metrics["status"] = self.status if found or result.completed else "incomplete"
+        if self.recorder is not None:
             self._bus_stats(time.monotonic_ns())
-            self.recorder.finish(metrics, status="completed" if result.completed else "incomplete")
+            self.recorder.finish(metrics, status=metrics["status"])
         outcome = self._outcome(result, metrics)
         self.close()
         return outcome
@@ -585,6 +596,7 @@ class RunSession:
             summaries={n: c.done or c.error or {} for n, c in self.children.items()},
             notices=[f"{n}: {c.notice}" for n, c in self.children.items() if c.notice],
             wall_s=wall,
+            disturbances=metrics.get("disturbances", {}),
         )
 
     def _end_external(self) -> None:
@@ -664,6 +676,8 @@ class RunSession:
                         self.table.flush()
                         result = self.result()
                         metrics = self._metrics(result) if len(result) else None
+                        if metrics is not None:
+                            metrics["status"] = self.status
                         rec.finish(metrics, status=self.status, error=err)
                 finally:
                     self.close()

@@ -6,7 +6,8 @@ would).  The tests use the functions; the harness runs ``drillbench run`` as a u
 reads the bus address from its output, lets it run for a while, aims one mode at it and
 reports what the run said::
 
-    python -m tests.drivers.bus_abuse MODE [--after-s S] [--timeout-s S] -- drillbench run …
+    python -m tests.drivers.bus_abuse MODE [--after-s S] [--after-frame FRAME] [--timeout-s S] \
+        -- drillbench run …
 
 ``MODE`` is one of :data:`MODES`.  It prints one JSON line: the exit code, the wall time,
 whether the harness had to kill the run, and the run's last lines of output.
@@ -344,9 +345,34 @@ MODES: dict[str, Callable[[RawClient, Codec, threading.Event], None]] = {
 _URL = re.compile(rb"ws://(127\.0\.0\.1):(\d+)/")
 
 
+def _after(frame: str | None, mode: str) -> Callable[[RawClient, Codec, threading.Event], None]:
+    """``mode``, once the client has seen ``frame`` go by (the run is going: every id of
+    its nodes has been sent); at once without one."""
+    act = MODES[mode]
+    if frame is None:
+        return act
+
+    def later(client: RawClient, codec: Codec, stop: threading.Event) -> None:
+        want = codec.frame_id(frame)
+        while not stop.is_set():
+            try:
+                arb, _ = client.read_can(0.2)
+            except TimeoutError:
+                continue
+            except (ConnectionError, OSError):
+                return
+            if arb == want:
+                act(client, codec, stop)
+                return
+
+    return later
+
+
 def aim(mode: str, command: list[str], *, after_s: float, timeout_s: float,
-        term_after_s: float | None = None) -> dict[str, Any]:  # fmt: skip
-    """Run ``command``, aim ``mode`` at its relay ``after_s`` after the bus is up."""
+        term_after_s: float | None = None,
+        after_frame: str | None = None) -> dict[str, Any]:  # fmt: skip
+    """Run ``command``, aim ``mode`` at its relay ``after_s`` after the bus is up (and, with
+    ``after_frame``, once that frame has gone by)."""
     started = time.monotonic()
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     assert proc.stdout is not None
@@ -379,7 +405,7 @@ def aim(mode: str, command: list[str], *, after_s: float, timeout_s: float,
                     client = RawClient(m.group(1).decode(), int(m.group(2)))
                     codec = Codec()
                     worker = threading.Thread(
-                        target=MODES[mode], args=(client, codec, stop), daemon=True
+                        target=_after(after_frame, mode), args=(client, codec, stop), daemon=True
                     )
                     worker.start()
                     aimed_at = time.monotonic()
@@ -414,6 +440,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout-s", type=float, default=120.0, help="kill the run after")
     parser.add_argument("--term-after-s", type=float, default=None,
                         help="SIGTERM the run this long after aiming")  # fmt: skip
+    parser.add_argument("--after-frame", default=None, metavar="FRAME",
+                        help="aim once FRAME went by (TORQUE_CMD: the run is going)")  # fmt: skip
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--" not in argv:
         parser.error("give the run's command after --")
@@ -421,7 +449,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv[:cut])
     command = argv[cut + 1 :]
     report = aim(mode=args.mode, command=command, after_s=args.after_s,
-                 timeout_s=args.timeout_s, term_after_s=args.term_after_s)  # fmt: skip
+                 timeout_s=args.timeout_s, term_after_s=args.term_after_s,
+                 after_frame=args.after_frame)  # fmt: skip
     sys.stdout.write(json.dumps(report) + "\n")
     return 0
 

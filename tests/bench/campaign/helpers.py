@@ -42,9 +42,10 @@ def by_controller(out: Path) -> dict[str, dict[str, Any]]:
 
 
 def comparable(metrics: dict[str, Any]) -> dict[str, Any]:
-    """Metrics without what depends on the machine (compute times, the bus's name)."""
+    """Metrics without what depends on the machine (compute times, the bus's name) or
+    only a HIL run has (its status and disturbances)."""
     return {
         k: v
         for k, v in metrics.items()
-        if not k.startswith("compute_us") and k not in ("bus", "realtime")
+        if not k.startswith("compute_us") and k not in ("bus", "realtime", "status", "disturbances")
     }
