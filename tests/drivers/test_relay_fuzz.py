@@ -472,7 +472,8 @@ def test_one_sender_per_id_of_the_contract_until_it_disconnects():
             other.send_can(0x7F0, b"\x02")  # not a contract id: anyone may send it
             other.sync()
             got = [b.recv(2.0) for _ in range(2)]
-            assert [(m.arbitration_id, bytes(m.data)) for m in got if m] == [
+            # two senders on two connections: which comes first is not defined
+            assert sorted((m.arbitration_id, bytes(m.data)) for m in got if m) == [
                 (0x7F0, b"\x01"),
                 (0x7F0, b"\x02"),
             ]

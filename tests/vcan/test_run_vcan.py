@@ -9,11 +9,13 @@ so nothing is imported twice.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -25,8 +27,10 @@ from bench.cli.main import main
 from bench.config import load_scenario
 from bench.recording.records import TOPICS
 from bench.session.loop import simulate
-from drivers.codec import DBC_PATH
+from drivers.codec import DBC_PATH, Codec
 from tests.bench.recording.helpers import read_log
+from tests.drivers.bus_abuse import foreign_stop
+from tests.paths import REPO
 from tests.timing import scaled
 from tests.vcan.gate import CHANNEL, REQUIRE_ENV
 
@@ -112,3 +116,47 @@ def test_candump_and_cantools_decode_a_live_run(tmp_path):
     assert all("torque:" in f and "Nm" in f for f in cmds)
     assert any("mode: TORQUE" in f for f in cmds)
     assert any("HEARTBEAT_PLANT(" in f and "state: RUNNING" in f for f in frames)
+
+
+class _CanSender:
+    """The hostile client's ``send_can`` on a SocketCAN bus (a second program on vcan0)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+
+    def send_can(self, arbitration_id: int, data: bytes) -> None:
+        self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+
+
+def test_a_foreign_stop_on_vcan0_ends_the_run_disturbed(tmp_path):
+    """On a CAN bus nothing refuses a frame: the nodes obey a STOP nobody in the run sent,
+    the bench sees its own id from someone else, and the run says so (exit 3)."""
+    out, metrics = tmp_path / "log", tmp_path / "metrics.json"
+    codec = Codec()
+    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
+        run = subprocess.Popen(
+            [sys.executable, "-m", "bench", "run", "paper-a", "--bus", f"socketcan:{CHANNEL}",
+             "--duration", "20", "--out", str(out), "--metrics", str(metrics), "--quiet"],
+            cwd=REPO, stderr=subprocess.PIPE,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + 2 * START_TIMEOUT_S
+            while True:  # once the run is going
+                msg = bus.recv(0.5)
+                if msg is not None and msg.arbitration_id == codec.frame_id("TORQUE_CMD"):
+                    break
+                assert time.monotonic() < deadline and run.poll() is None, "no TORQUE_CMD"
+            foreign_stop(_CanSender(bus), codec, threading.Event())
+            _, err = run.communicate(timeout=2 * START_TIMEOUT_S)
+        finally:
+            if run.poll() is None:
+                run.kill()
+                run.wait()
+    assert run.returncode == 3, err.decode()[-2000:]
+    assert "drillbench run: disturbed: bench saw 1 impostor" in err.decode()
+    m = json.loads(metrics.read_text())
+    assert m["status"] == "disturbed" and m["completed"] is False
+    assert m["disturbances"] == {"bench": {"impostor": 1}}
+    log = read_log(out / "run.mcap")
+    assert log["metadata"]["drillbench.result"]["status"] == "disturbed"
+    assert len(log["topics"][TOPICS["plant"]]) < 2000
