@@ -505,8 +505,14 @@ class RunLog:
             **cols,  # both branches: exactly RunResult's per-step columns
             compute_ns=compute,
             internals=internals,
-            completed=self.status == "completed" and not self.truncated and not self.lost_data,
+            completed=self._reached_its_end() and not self.truncated and not self.lost_data,
         )
+
+    def _reached_its_end(self) -> bool:
+        # a disturbed run may or may not have: its metrics say
+        if self.status == "disturbed":
+            return bool((self.metrics() or {}).get("completed"))
+        return self.status == "completed"
 
 
 def step_rows(steps: np.ndarray, wanted: Sequence[int] | np.ndarray) -> np.ndarray:

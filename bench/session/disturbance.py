@@ -25,7 +25,10 @@ RELAY = "relay"
 
 
 def assess(
-    faults: Mapping[str, Mapping[str, int]], relay: Mapping[str, Any] | None = None
+    faults: Mapping[str, Mapping[str, int]],
+    relay: Mapping[str, Any] | None = None,
+    *,
+    peer_bench: bool = False,
 ) -> dict[str, dict[str, int]]:
     """The disturbances of a run, by who saw them; empty for an undisturbed run.
 
@@ -36,14 +39,29 @@ def assess(
     relay : mapping, optional
         The counters of the relay the run started (``drivers.bus.BusSession.relay_stats``):
         its ``rejected`` counts by reason go under :data:`RELAY`.
+    peer_bench : bool
+        The run has one node and its peer may have a bench of its own (two orchestrators
+        on one bus, ``--node plant`` and ``--node controller``): that bench sends the
+        bench's ids too, so the bench's ``impostor`` frames and the relay's ``not_owner``
+        refusals (the second bench's heartbeats) are expected, not disturbances.
 
     Examples
     --------
     >>> assess({"plant": {"conflict": 2, "stale": 1}, "bench": {}}, {"rejected": {"not_owner": 3}})
     {'plant': {'conflict': 2}, 'relay': {'not_owner': 3}}
     """
-    out = {node: d for node, kinds in faults.items() if (d := disturbances(kinds))}
-    rejected = {k: int(n) for k, n in ((relay or {}).get("rejected") or {}).items() if n}
+    expected = {"bench": {"impostor"}, RELAY: {"not_owner"}} if peer_bench else {}
+    out = {
+        node: {k: n for k, n in d.items() if k not in expected.get(node, ())}
+        for node, kinds in faults.items()
+        if (d := disturbances(kinds))
+    }
+    out = {node: d for node, d in out.items() if d}
+    rejected = {
+        k: int(n)
+        for k, n in ((relay or {}).get("rejected") or {}).items()
+        if n and k not in expected.get(RELAY, ())
+    }
     if rejected:
         out[RELAY] = dict(sorted(rejected.items()))
     return out

@@ -525,7 +525,8 @@ class RunSession:
             log_warnings=self.log_warnings,
         )
         relay = self.bus_session.relay_stats() if self.bus_session is not None else None
-        metrics["disturbances"] = assess(faults, relay)
+        peer_bench = set(self.options.nodes) != set(NODES)  # the peer's own bench, maybe
+        metrics["disturbances"] = assess(faults, relay, peer_bench=peer_bench)
         plant = self.children.get("plant")
         if self.realtime and plant is not None and plant.done and "schedule" in plant.done:
             s = plant.done["schedule"]

@@ -25,6 +25,7 @@ from bench.campaign.expand import expand
 from bench.campaign.spec import ERROR, load_campaign
 from bench.campaign.verdict import evaluate
 from bench.recording.foxglove_log import level_name
+from bench.recording.logread import open_log
 from bench.recording.records import TOPICS
 from bench.session.disturbance import EXIT_DISTURBED, assess, describe
 from drivers.codec import Codec
@@ -59,6 +60,11 @@ def test_assess_keeps_the_disturbance_kinds_and_the_relay_refusals_only():
     # an impaired link (late, retried, other benches' frames) and a busy relay are not it
     assert assess({"plant": {"stale": 4}, "controller": {"foreign": 3}}, {"throttled": 2}) == {}
     assert describe({}) == ""
+    # one node alone: the peer's own bench sends the bench's ids (its heartbeats refused
+    # by the relay, seen by our bench); what the nodes saw still counts
+    alone = assess(faults, relay, peer_bench=True)
+    assert alone == {"plant": {"conflict": 3}, "bench": {"crc": 2}}
+    assert assess({"bench": {"impostor": 9}}, {"rejected": {"not_owner": 4}}, peer_bench=True) == {}
 
 
 def _run(tmp_path, mode, bus, *extra):
@@ -91,6 +97,7 @@ def test_a_foreign_stop_ends_the_run_disturbed_exit_3(tmp_path, open_bus):
     assert metrics["disturbances"] == {"bench": {"impostor": 1}}
     assert len(log["topics"][TOPICS["plant"]]) < STEPS
     assert log["metadata"]["drillbench.result"]["status"] == "disturbed"
+    assert not open_log(tmp_path / "log" / "run.mcap").run_result().completed
     assert json.loads(log["metadata"]["drillbench.metrics"]["metrics_json"])["status"] == (
         "disturbed"
     )
@@ -119,6 +126,7 @@ def test_on_the_relay_a_foreign_stop_is_refused_and_still_reported(tmp_path):
     assert metrics["completed"] is True and metrics["status"] == "disturbed"
     assert metrics["disturbances"] == {"relay": {"not_owner": 1}}
     assert [d.step for _, d in log["topics"][TOPICS["plant"]]] == list(range(STEPS))
+    assert open_log(tmp_path / "log" / "run.mcap").run_result().completed  # read back
     assert metrics["bus"]["faults"] == {"plant": {}, "controller": {}, "bench": {}}
     assert _events(log, "disturbed")
 
