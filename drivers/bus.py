@@ -289,6 +289,11 @@ def large_receive_buffer(sock: socket.socket, size: int = RCVBUF_BYTES) -> int:
 
 
 def _open_socketcan(spec: BusSpec) -> Any:
+    if str(spec.kwargs.get("receive_own_messages", "")).lower() in ("1", "true", "yes"):
+        raise ConfigError(
+            f"bus {spec}: receive_own_messages is not for the bench: a port takes its own "
+            f"frame ids coming in as another sender's (an impostor)"
+        )
     try:
         bus = _can_bus(spec)
     except Exception as err:  # python-can raises OSError, CanError, ValueError…

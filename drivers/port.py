@@ -302,8 +302,11 @@ class Port:
                 is_extended_id=msg.is_extended_id,
                 timestamp=msg.timestamp,
             )
-            # python-can marks a frame this very bus sent (receive_own_messages) is_rx=False
-            if frame.frame_id in self.own_ids and getattr(msg, "is_rx", True):
+            # Our bus never gives us our own frames (the bench opens none with
+            # receive_own_messages), so our id coming in is another sender's.  Not is_rx:
+            # python-can's SocketCAN sets is_rx=False on every frame created on this host
+            # (MSG_DONTROUTE), another process's too: on vcan0, on every frame.
+            if frame.frame_id in self.own_ids:
                 raise ImpostorFrameError(
                     f"{frame.name} (id 0x{frame.frame_id:03X}) from another sender: only "
                     f"the {self.node} sends it",

@@ -314,3 +314,40 @@ def test_abuse_on_the_relay_leaves_a_lockstep_run_bit_identical():
     assert p["faults"] == {} and c["faults"] == {}  # nothing reached the nodes
     assert stats["internal_errors"] == 0 and stats["rejected_total"] >= min(sent, 7)
     assert stats["rejected"]["not_owner"] > 0  # the STOP, the commands, the replays
+
+
+def test_our_id_from_a_local_process_is_an_impostor_whatever_is_rx_says():
+    """python-can's SocketCAN marks every frame created on this host is_rx=False (on vcan0:
+    every frame), so is_rx cannot tell our own echo from another process's frame; a
+    port never gets its own frames back, so our id coming in is someone else's."""
+    codec = Codec()
+    data = codec.encode("BENCH_CTRL", {"command": int(BenchCommand.STOP), "counter": 7})
+    local = can.Message(arbitration_id=codec.frame_id("BENCH_CTRL"), data=data,
+                        is_extended_id=False, is_rx=False)  # fmt: skip
+
+    class Local(can.BusABC):  # what SocketCAN gives for another process's frame
+        def __init__(self) -> None:
+            self.queue = [local]
+            super().__init__(channel="local")
+
+        def send(self, msg, timeout=None) -> None:
+            pass
+
+        def _recv_internal(self, timeout):
+            return (self.queue.pop(0) if self.queue else None), False
+
+    bus = Local()
+    try:
+        port = Port(bus, codec, node="bench")
+        assert port.receive(time.monotonic_ns()) is None
+        assert port.faults.as_dict() == {"impostor": 1}
+    finally:
+        bus.shutdown()
+
+
+def test_receive_own_messages_is_refused_on_socketcan():
+    from bench.errors import ConfigError
+    from drivers.bus import open_bus
+
+    with pytest.raises(ConfigError, match="receive_own_messages is not for the bench"):
+        open_bus("socketcan:vcan0,receive_own_messages=True")
