@@ -57,7 +57,8 @@ def test_readme_holds_the_test_command_ci_runs():
     assert len(lines) == 1, f".ci/run: expected one pytest command line, found {lines}"
     command = lines[0].strip().replace("pip install -q ", "pip install ")
     assert command == (
-        "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/python -m pytest"
+        "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && "
+        ".venv/bin/python -m pytest -n auto --dist loadfile"
     )
     assert command in README.read_text(), "README.md lost the test command .ci/run runs"
 
