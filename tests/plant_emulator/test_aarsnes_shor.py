@@ -39,6 +39,7 @@ from tests.plant_emulator.aarsnes_mapping import (
     scenario_document,
 )
 from tests.plant_emulator.stick_slip_cycles import break_off_torque_nm, cycle_figures
+from tests.timing import scaled
 
 WELL_B_RPM = (20, 40, 60, 80)
 WELL_B_RUN_S, WELL_B_FROM_S = 250.0, 20.0
@@ -48,6 +49,11 @@ WELL_H_RUN_S, WELL_H_FROM_S = 120.0, 30.0
 TOLERANCE = 0.05  # the issue's: period, torque extremes, bit peak
 BREAK_OFF_TOLERANCE = 0.02  # the issue's
 RAMP_S = 80.0  # slow enough: the torque rises 0.2-0.4 % of the break-off in a transit
+
+# The reference runs (their numpy code, 250 s at 1000 cells, every speed at once) are a
+# module fixture: 130 s of one core on a quiet machine, past 300 s at load 15.  Their
+# budget is the fixture's, not a claim about speed.
+pytestmark = pytest.mark.timeout(scaled(1500))
 
 
 def well_b() -> Parameters:
