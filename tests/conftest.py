@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import threading
 import time
 import weakref
@@ -14,6 +15,15 @@ import pytest
 from tests.proctable import children
 
 _OPEN_BUSES: weakref.WeakSet = weakref.WeakSet()
+
+
+def pytest_configure(config) -> None:
+    """Children get Ctrl-C as a user's shell gives it.  A pytest-xdist worker, or a pytest
+    started in the background, ignores SIGINT, and an ignored signal stays ignored across
+    exec: the Ctrl-C tests would then send SIGINT to a command that cannot hear it.  A
+    handler (not SIG_IGN) is reset to the default on exec, so the commands start normal."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _install_bus_tracker() -> None:
