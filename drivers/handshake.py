@@ -758,6 +758,13 @@ class ControllerRole(Role):
                 cls = RepeatedFrameError if resolved == k else StaleFrameError
                 self._fault(cls, f"PLANT_MEAS seq={seq} (step {resolved}) after step {k}")
             return None
+        # Frames that queued while this process was descheduled arrive after the wall-clock
+        # estimate has run ahead of them: the step is the first after k with this seq whose
+        # CRC matches (a CRC fault only when none up to the estimate does).
+        first = k + 1 + (seq - (k + 1)) % SEQ_MODULO
+        for step in range(first, resolved, SEQ_MODULO):
+            if self.port.codec.step_matches(frame, step):
+                return step
         return resolved if self.port.check_step(frame, resolved) else None
 
     def _fault(self, cls: type[FrameFaultError], message: str, name: str = "PLANT_MEAS") -> None:

@@ -489,3 +489,35 @@ def test_realtime_link_holds_frames_back_on_the_monotonic_clock():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_realtime_measurements_that_queued_behind_a_stall_keep_their_steps():
+    """The controller was descheduled for 40 periods: the measurements of the 20 steps after
+    its last one arrive when its wall-clock estimate has run 40 steps ahead.  Each is its
+    own step (the CRC over it says which), none is a CRC fault; a frame of another run
+    still is one."""
+    bus = can.Bus(interface="virtual", channel=f"stall-{uuid.uuid4().hex[:8]}")
+    try:
+        port = Port(bus, CODEC, node="controller")
+        role = ControllerRole(
+            port, LAWS["ramp"], ControllerConfig(period_s=PERIOD, clock="realtime")
+        )
+        period_ns = int(PERIOD * 1e9)
+        role.k, role._last_rx_ns = 100, 0
+        values = {"omega_td": 0.0, "tau_td": 0.0, "tau_motor": 0.0, "running": 1,
+                  "watchdog_tripped": 0, "clamped": 0, "cmd_fault": 0}  # fmt: skip
+        seen = []
+        for step in range(101, 121):
+            data = CODEC.encode("PLANT_MEAS", {**values, "seq": step % 16}, step=step)
+            frame = CODEC.decode(CODEC.frame_id("PLANT_MEAS"), data)
+            seen.append(role._resolve(frame, 40 * period_ns))
+            role.k = step
+        assert seen == list(range(101, 121))
+        assert port.faults.as_dict() == {}
+        other = Codec(run_id=CODEC.run_id + 1)
+        data = other.encode("PLANT_MEAS", {**values, "seq": 121 % 16}, step=121)
+        frame = CODEC.decode(CODEC.frame_id("PLANT_MEAS"), data)
+        assert role._resolve(frame, 41 * period_ns) is None
+        assert port.faults.as_dict().get("crc") == 1
+    finally:
+        bus.shutdown()
