@@ -746,10 +746,10 @@ class ControllerRole(Role):
         if k is None:
             # The first measurement: a slow measurement path may deliver it several
             # wraps behind the plant's heartbeat; its CRC tells which step it is.
-            for back in range(_FIRST_SEARCH_WRAPS):
-                step = resolved - back * SEQ_MODULO
-                if step >= 0 and self.port.codec.step_matches(frame, step):
-                    return step
+            back = range(resolved, resolved - _FIRST_SEARCH_WRAPS * SEQ_MODULO, -SEQ_MODULO)
+            step = self._step_by_crc(frame, back)
+            if step is not None:
+                return step
             return max(0, resolved) if self.port.check_step(frame, max(0, resolved)) else None
         if resolved <= k:
             if resolved == k and frame.data != self._answered:
@@ -762,10 +762,18 @@ class ControllerRole(Role):
         # estimate has run ahead of them: the step is the first after k with this seq whose
         # CRC matches (a CRC fault only when none up to the estimate does).
         first = k + 1 + (seq - (k + 1)) % SEQ_MODULO
-        for step in range(first, resolved, SEQ_MODULO):
-            if self.port.codec.step_matches(frame, step):
-                return step
+        step = self._step_by_crc(frame, range(first, resolved, SEQ_MODULO))
+        if step is not None:
+            return step
         return resolved if self.port.check_step(frame, resolved) else None
+
+    def _step_by_crc(self, frame: DecodedFrame, steps: range) -> int | None:
+        """The first of ``steps`` (candidates with the frame's seq) its CRC was sent for;
+        ``None`` (nothing counted) when none is."""
+        for step in steps:
+            if step >= 0 and self.port.codec.step_matches(frame, step):
+                return step
+        return None
 
     def _fault(self, cls: type[FrameFaultError], message: str, name: str = "PLANT_MEAS") -> None:
         self.port.count_fault(cls(f"controller: {message}", frame=name))
