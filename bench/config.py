@@ -129,7 +129,11 @@ def resolve_packaged(package: str, kind: str, name_or_path: str) -> tuple[str, P
     """
     candidate = Path(name_or_path)
     try:
-        is_path = candidate.suffix in (".yaml", ".yml") or candidate.exists()
+        # A folder that shares a built-in's name (./wells of an earlier run) is not a file
+        # asked for: only a YAML name, a path with a separator or an existing file is.
+        is_path = (
+            candidate.suffix in (".yaml", ".yml") or "/" in name_or_path or candidate.is_file()
+        )
         is_file = is_path and candidate.is_file()
     except (OSError, ValueError) as err:  # a name too long, a NUL byte
         raise ConfigError(f"{short_label(name_or_path)}: not a {kind} file ({err})") from err

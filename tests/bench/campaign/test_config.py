@@ -354,3 +354,16 @@ def test_a_scenario_file_is_found_next_to_the_campaign(tmp_path, monkeypatch):
     (case,) = expand(campaign)
     assert case.spec.scenario_document["name"] == "short-a"
     assert case.name == "short-a/mid"
+
+
+def test_a_folder_named_like_a_built_in_does_not_hide_it(tmp_path, monkeypatch, capsys):
+    """`drillbench campaign paper` run where an earlier run left a folder ./paper, and a
+    scenario likewise; a path that names the folder is still refused as no file."""
+    (tmp_path / "paper").mkdir()
+    (tmp_path / "paper-a").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert main(["campaign", "paper", "--list"]) == 0
+    assert "18 of 18 cases" in capsys.readouterr().out
+    assert load_scenario("paper-a").name == "paper-a"
+    assert main(["campaign", "./paper", "--list"]) == 2
+    assert "./paper: no such campaign file" in capsys.readouterr().err
