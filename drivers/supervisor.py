@@ -95,17 +95,23 @@ class Supervisor:
             self.on_frame(frame)
         return frame
 
-    def drain(self, until_ns: int, max_frames: int = 1000) -> int:
+    def drain(self, until_ns: int, max_frames: int = 1000, quiet_ns: int | None = None) -> int:
         """Read what is queued on the bus, until ``until_ns`` or ``max_frames`` frames,
         whichever comes first; returns the frames read.
 
         The bounded form of ``while poll(until) is not None``, which never ends while
         frames keep arriving (another sender flooding the bus): use it wherever the bus is
-        emptied before the end of a run.
+        emptied before the end of a run.  With ``quiet_ns`` it also ends once no frame has
+        come for that long: a backlog is read to its last frame however slowly
+        :attr:`on_frame` consumes it, without waiting for ``until_ns`` on a quiet bus.
         """
         n = 0
-        while n < max_frames and time.monotonic_ns() < until_ns:
-            if self.poll(until_ns) is None:
+        while n < max_frames:
+            now = time.monotonic_ns()
+            if now >= until_ns:
+                break
+            wait = until_ns if quiet_ns is None else min(until_ns, now + quiet_ns)
+            if self.poll(wait) is None:
                 break
             n += 1
         return n

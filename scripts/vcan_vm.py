@@ -299,6 +299,38 @@ def build_initramfs(kernel: Kernel, busybox: Path, modules: list[Path], cache: P
     return out
 
 
+#: The plant's numba kernel compiled for a generic x86-64 (the guest's emulated CPU is not
+#: the host's, so the host's own cache never matches inside the VM).
+NUMBA_GUEST_ENV = {"NUMBA_CPU_NAME": "generic"}
+
+#: What the warm-up runs: one short paper-a step loop compiles every kernel the tests call.
+_WARM_NUMBA = (
+    "from bench.config import load_scenario\n"
+    "from bench.session.loop import simulate\n"
+    "simulate(load_scenario('paper-a'), 0.05)\n"
+)
+
+
+def warm_numba_cache(python: str, cache_dir: Path, timeout_s: float) -> str:
+    """Compile the plant's kernel on the host into ``cache_dir`` for the guest to load.
+
+    Compiling it under emulation costs about a minute (a few seconds natively) and would
+    happen again in every fresh VM; loading it costs a fraction.  Returns what happened, in
+    a few words: a failed warm-up only costs the guest that minute, so it is not an error.
+    """
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, **NUMBA_GUEST_ENV, "NUMBA_CACHE_DIR": str(cache_dir)}
+    t0 = time.monotonic()
+    try:
+        subprocess.run(
+            [python, "-c", _WARM_NUMBA], cwd=REPO, env=env, check=True, timeout=timeout_s,
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"numba warm-up failed ({type(exc).__name__}): the guest compiles the kernel"
+    return f"numba kernel warm for the guest in {time.monotonic() - t0:.1f} s ({cache_dir})"
+
+
 def guest_script(
     python: str,
     pytest_args: list[str],
@@ -306,6 +338,7 @@ def guest_script(
     before: str = "",
     test_timeout: float = 90,
     scale: float = 1.0,
+    numba_cache: str = "",
 ) -> str:
     """The script run inside the chroot: vcan0 up, then pytest; its status to the share."""
     env = {
@@ -321,6 +354,8 @@ def guest_script(
     # The guest console is a tty: colours only if ours is one too (CI logs stay plain).
     env["TERM"] = os.environ.get("TERM", "dumb") if sys.stdout.isatty() else "dumb"
     env.update({k: os.environ[k] for k in PASS_ENV if k in os.environ})
+    if numba_cache:  # writable in the guest (the overlay): a miss is compiled and kept
+        env.update({**NUMBA_GUEST_ENV, "NUMBA_CACHE_DIR": numba_cache})
     exports = "\n".join(f"export {k}={shlex.quote(v)}" for k, v in env.items())
     # Bytecode is written (to the tmpfs overlay): the project's modules are then compiled
     # once per VM run, not once per child process, which under emulation costs seconds.
@@ -455,12 +490,28 @@ class Console:
         self.log.close()
 
 
+#: A line pytest -v prints when a test ends: the run is making progress.
+_TEST_DONE = re.compile(r"::\S+ (PASSED|FAILED|ERROR|SKIPPED|XFAIL|XPASS)\b")
+
+
 def run_vm(
-    cmd: list[str], console: Console, boot_timeout: float, timeout: float
+    cmd: list[str],
+    console: Console,
+    boot_timeout: float,
+    timeout: float,
+    progress_timeout: float | None = None,
+    hard_timeout: float | None = None,
 ) -> tuple[str, dict[str, float]]:
-    """Run QEMU until it exits or a deadline passes; returns (outcome, marker times)."""
+    """Run QEMU until it exits or a deadline passes; returns (outcome, marker times).
+
+    Past ``timeout`` a run whose tests are still ending (one within the last
+    ``progress_timeout`` s) goes on, up to ``hard_timeout``: load that came after the
+    budget was measured slows a run down without hanging it.  A run that has gone quiet
+    is stopped at ``timeout``.
+    """
     t0 = time.monotonic()
     times: dict[str, float] = {}
+    last_test = t0
     proc = subprocess.Popen(
         cmd,
         stdin=subprocess.DEVNULL,
@@ -479,14 +530,28 @@ def run_vm(
                 outcome = f"did not boot within {boot_timeout:.0f} s"
                 break
             if now > timeout:
-                outcome = f"did not finish within {timeout:.0f} s"
-                break
+                still_going = (
+                    progress_timeout is not None
+                    and hard_timeout is not None
+                    and now <= hard_timeout
+                    and time.monotonic() - last_test <= progress_timeout
+                )
+                if not still_going:
+                    quiet = time.monotonic() - last_test
+                    outcome = (
+                        f"did not finish within {now:.0f} s (budget {timeout:.0f} s; "
+                        f"no test had ended for {quiet:.0f} s)"
+                    )
+                    break
+                times.setdefault("extended", now)
             if not sel.select(timeout=0.5):
                 continue
             data = os.read(proc.stdout.fileno(), 65536)
             if not data:
                 break  # QEMU closed its output: it is exiting
             for line in console.feed(data):
+                if _TEST_DONE.search(line):
+                    last_test = time.monotonic()
                 if MARK not in line:
                     continue
                 stamp = time.monotonic() - t0
@@ -687,16 +752,24 @@ def main(argv: list[str] | None = None) -> int:
         if files and not any("hypothesis" in (REPO / f).read_text() for f in files):
             pytest_args = ["-p", "no:hypothesispytest", *files]
     deadline = time.monotonic() + args.timeout
+    numba_cache = cache / "numba"
+    say(warm_numba_cache(python, numba_cache, args.boot_timeout))
     for attempt in (1, 2):
         run_dir = Path(tempfile.mkdtemp(prefix="run-", dir=cache))
         guest = "/run/vcan-vm"  # where init mounts the results share inside the chroot
-        script = guest_script(python, pytest_args, guest, args.before, args.test_timeout, scale)
+        script = guest_script(
+            python, pytest_args, guest, args.before, args.test_timeout, scale, str(numba_cache)
+        )
         (run_dir / "guest.sh").write_text(script)
         cmd = qemu_command(qemu, kernel, initrd, run_dir, args)
         say(f"booting (attempt {attempt}, run folder {run_dir}): {shlex.join(cmd)}")
         console = Console(run_dir / "console.log", echo=not args.quiet)
         left = deadline - time.monotonic()
-        outcome, times = run_vm(cmd, console, min(args.boot_timeout, left), left)
+        # Tests still ending past the budget may go on to twice it (pytest-timeout ends a
+        # hung test within --test-timeout, so a quiet console that long is a hang).
+        outcome, times = run_vm(
+            cmd, console, min(args.boot_timeout, left), left, args.test_timeout, left + args.timeout
+        )
         console.close()
         # A boot that hangs before any test ran is retried once (a TCG timing flake);
         # a VM that exits on its own, or hangs later, is a real failure.
@@ -722,6 +795,12 @@ def main(argv: list[str] | None = None) -> int:
     phases = [f"{label} {times[k]:.1f} s" for k, label in labels.items() if k in times]
     seen = ", ".join(phases) or "no progress marker seen"
     say(f"timing since QEMU start: {seen}; total VM wall time {times['total']:.1f} s")
+    if "extended" in times:
+        say(
+            f"past the {args.timeout:.0f} s budget at {times['extended']:.0f} s with tests still "
+            f"ending: went on (up to twice the budget); this machine is slower now than when "
+            f"the budget was measured"
+        )
 
     if outcome != "exited" or not rc_text.isdigit():
         reason = outcome if outcome != "exited" else "stopped without reporting a status"

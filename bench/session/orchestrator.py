@@ -49,7 +49,7 @@ from bench.session.node_child import FAULT_ENV, NODES, NodeJob
 from bench.session.options import RunOptions, SessionResult
 from bench.session.progress import Progress
 from bench.session.table import StepTable, bus_summary
-from bench.units import NS_PER_S
+from bench.units import NS_PER_S, seconds_to_ns
 from drivers.port import BusLostError
 from drivers.runtime import NodeState
 
@@ -58,6 +58,9 @@ if TYPE_CHECKING:
 
 
 logger = logging.getLogger(__name__)
+
+#: How long the bus must stay quiet for the end-of-run drain to call it read, ns.
+_QUIET_NS = 20_000_000
 
 
 class RunSession:
@@ -620,15 +623,16 @@ class RunSession:
                 break
 
     def _drain_bus(self) -> None:
-        """Read what is still queued on the orchestrator's bus (the nodes' last heartbeats)."""
+        """Read what is still queued on the orchestrator's bus, to the last frame: the
+        nodes' last heartbeats, and what the bench has not read yet of a run that ended
+        early (a foreign STOP behind a backlog under load is a disturbance still to see)."""
         if self.supervisor is None or self._bus_lost:
             return
-        end = time.monotonic_ns() + 20_000_000
+        # Until the bus has been quiet for a moment; bounded by time and count, since a bus
+        # flooded by someone else never runs dry (a backlog under emulation: ~1 ms a frame).
+        deadline = time.monotonic_ns() + seconds_to_ns(min(self.options.end_timeout_s, 5.0))
         with contextlib.suppress(BenchError):
-            # bounded by time and count: a bus flooded by someone else never runs dry
-            for _ in range(10_000):
-                if time.monotonic_ns() >= end or self.supervisor.poll(end) is None:
-                    break
+            self.supervisor.drain(deadline, max_frames=200_000, quiet_ns=_QUIET_NS)
 
     def _stop_children(self, why: str) -> None:
         """BENCH_CTRL STOP, then SIGTERM, then SIGKILL, each after a bounded wait."""

@@ -353,6 +353,44 @@ def test_closing_a_remote_bus_is_bounded_and_quiet_whatever_the_relay_does(mode)
         relay.close()
 
 
+def test_a_quiet_drain_reads_a_backlog_to_its_last_frame_however_slowly_it_is_consumed():
+    """The end of a run: 300 frames queued, the last a foreign STOP, read by a bench that
+    records each frame slowly (as under emulation).  A drain bounded by a short window
+    stops in the backlog; one that waits for a quiet bus reads the STOP (an impostor)."""
+    from drivers.codec import Codec
+    from drivers.port import Port
+    from drivers.runtime import BenchCommand
+    from drivers.supervisor import Supervisor
+
+    codec = Codec()
+    hb = codec.encode("HEARTBEAT_PLANT", {"state": 2, "alive": 1, "clock": 0, "faults": 0,
+                                          "step": 1})  # fmt: skip
+    ctrl = codec.spec("BENCH_CTRL")
+    stop = {name: 1 for name in ctrl.signals if name != "crc"}
+    stop["command"] = int(BenchCommand.STOP)
+
+    def backlog(quiet_ns: int | None) -> dict[str, int]:
+        channel = f"backlog-{time.monotonic_ns()}"
+        with can.Bus(interface="virtual", channel=channel) as rx, \
+                can.Bus(interface="virtual", channel=channel) as tx:  # fmt: skip
+            port = Port(rx, codec, node="bench")
+            slow = lambda frame: time.sleep(0.001)  # noqa: E731 (a recorder under TCG)
+            supervisor = Supervisor(port, on_frame=slow)
+            for _ in range(299):
+                tx.send(can.Message(arbitration_id=0x700, data=hb, is_extended_id=False))
+            data = codec.encode("BENCH_CTRL", stop)
+            tx.send(can.Message(arbitration_id=ctrl.frame_id, data=data, is_extended_id=False))
+            far = time.monotonic_ns() + 60 * 10**9
+            if quiet_ns is None:  # the old end-of-run drain: a 20 ms window
+                supervisor.drain(time.monotonic_ns() + 20_000_000, max_frames=10_000)
+            else:
+                supervisor.drain(far, max_frames=10_000, quiet_ns=quiet_ns)
+            return port.faults.as_dict()
+
+    assert backlog(quiet_ns=20_000_000).get("impostor") == 1
+    assert "impostor" not in backlog(quiet_ns=None)  # what the bounded window missed
+
+
 def test_draining_the_bus_ends_under_a_flood():
     import threading
 

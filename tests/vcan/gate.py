@@ -45,6 +45,28 @@ def vcan0_problem() -> str | None:
     return None
 
 
+@functools.cache
+def warm_plant() -> None:
+    """Load what a run loads in this process, once: the plant's compiled kernel (numba)
+    and what its metrics import (scipy.signal).
+
+    The vcan tests fork their nodes (and runs) from the pytest process, so what is loaded
+    here is loaded in every node and run; each would otherwise import numba and scipy for
+    itself, a minute or more apiece under the VM's emulation (a second natively).
+    """
+    from bench.config import load_scenario
+    from bench.session.loop import simulate
+
+    simulate(load_scenario("paper-a"), 0.01)
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    # After collection, not in a test's setup: the warm-up is the whole run's cost, not
+    # the first test's (whose timeout it would eat under emulation).
+    if any(item.get_closest_marker("vcan") for item in session.items) and not vcan0_problem():
+        warm_plant()
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item: pytest.Item) -> None:
     if item.get_closest_marker("vcan") is None:

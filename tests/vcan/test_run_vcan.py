@@ -10,6 +10,7 @@ so nothing is imported twice.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import re
 import shutil
@@ -30,7 +31,6 @@ from bench.session.loop import simulate
 from drivers.codec import DBC_PATH, Codec
 from tests.bench.recording.helpers import read_log
 from tests.drivers.bus_abuse import foreign_stop
-from tests.paths import REPO
 from tests.timing import scaled
 from tests.vcan.gate import CHANNEL, REQUIRE_ENV
 
@@ -118,6 +118,16 @@ def test_candump_and_cantools_decode_a_live_run(tmp_path):
     assert any("HEARTBEAT_PLANT(" in f and "state: RUNNING" in f for f in frames)
 
 
+def _main_to(argv: list[str], stderr: Path) -> None:
+    """``drillbench ARGV`` in a forked child, its stderr to a file, its exit status ours."""
+    with stderr.open("w") as sink:
+        os.dup2(sink.fileno(), 2)
+    sys.stderr = open(2, "w", closefd=False)  # noqa: SIM115 (fd 2 outlives this frame)
+    code = main(argv)
+    sys.stderr.flush()
+    os._exit(code)
+
+
 class _CanSender:
     """The hostile client's ``send_can`` on a SocketCAN bus (a second program on vcan0)."""
 
@@ -131,29 +141,33 @@ class _CanSender:
 def test_a_foreign_stop_on_vcan0_ends_the_run_disturbed(tmp_path):
     """On a CAN bus nothing refuses a frame: the nodes obey a STOP nobody in the run sent,
     the bench sees its own id from someone else, and the run says so (exit 3)."""
-    out, metrics = tmp_path / "log", tmp_path / "metrics.json"
+    out, metrics, stderr = tmp_path / "log", tmp_path / "metrics.json", tmp_path / "stderr"
     codec = Codec()
-    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
-        run = subprocess.Popen(
-            [sys.executable, "-m", "bench", "run", "paper-a", "--bus", f"socketcan:{CHANNEL}",
-             "--duration", "20", "--out", str(out), "--metrics", str(metrics), "--quiet"],
-            cwd=REPO, stderr=subprocess.PIPE,
-        )  # fmt: skip
-        try:
+    # The run is this process forked (as a second program on vcan0, but without a fresh
+    # interpreter's imports: half a minute under emulation).
+    run = multiprocessing.get_context("fork").Process(
+        target=_main_to,
+        args=(["run", "paper-a", "--bus", f"socketcan:{CHANNEL}", "--duration", "20",
+               "--out", str(out), "--metrics", str(metrics), "--quiet"], stderr),
+    )  # fmt: skip
+    run.start()
+    try:
+        with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
             deadline = time.monotonic() + 2 * START_TIMEOUT_S
             while True:  # once the run is going
                 msg = bus.recv(0.5)
                 if msg is not None and msg.arbitration_id == codec.frame_id("TORQUE_CMD"):
                     break
-                assert time.monotonic() < deadline and run.poll() is None, "no TORQUE_CMD"
+                assert time.monotonic() < deadline and run.is_alive(), "no TORQUE_CMD"
             foreign_stop(_CanSender(bus), codec, threading.Event())
-            _, err = run.communicate(timeout=2 * START_TIMEOUT_S)
-        finally:
-            if run.poll() is None:
-                run.kill()
-                run.wait()
-    assert run.returncode == 3, err.decode()[-2000:]
-    assert "drillbench run: disturbed: bench saw 1 impostor" in err.decode()
+        run.join(2 * START_TIMEOUT_S)
+    finally:
+        if run.is_alive():
+            run.kill()
+            run.join()
+    err = stderr.read_text()
+    assert run.exitcode == 3, err[-2000:]
+    assert "drillbench run: disturbed: bench saw 1 impostor" in err
     m = json.loads(metrics.read_text())
     assert m["status"] == "disturbed" and m["completed"] is False
     assert m["disturbances"] == {"bench": {"impostor": 1}}
