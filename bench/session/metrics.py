@@ -30,6 +30,7 @@ import numpy as np
 
 from bench.config import RPM_PER_RAD_S as _RPM
 from bench.result import RunResult
+from bench.session.zero_phase import highpass_zero_phase
 from controllers.reference import ReferenceSchedule
 
 RESIDUAL_WINDOW_S = 10.0
@@ -73,13 +74,10 @@ def torque_highpass_nm(tau_nm: np.ndarray, period_s: float) -> np.ndarray:
     high-pass run forwards and backwards (zero phase), N·m; zeros for a short record.
     Within ``1/TORQUE_HF_CORNER_HZ`` of the record's ends it rings with the padding (the
     filter cannot see past them): :func:`compute_metrics` leaves the last second out."""
-    from scipy.signal import butter, sosfiltfilt  # only when metrics are computed
-
     nyquist_hz = 0.5 / period_s
     if len(tau_nm) < 16 or nyquist_hz <= TORQUE_HF_CORNER_HZ:
         return np.zeros_like(tau_nm)
-    sos = butter(2, TORQUE_HF_CORNER_HZ / nyquist_hz, btype="highpass", output="sos")
-    return sosfiltfilt(sos, tau_nm)
+    return highpass_zero_phase(tau_nm, TORQUE_HF_CORNER_HZ / nyquist_hz)
 
 
 def _window(
