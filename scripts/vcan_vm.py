@@ -544,6 +544,7 @@ def run_vm(
                     )
                     break
                 times.setdefault("extended", now)
+                times.setdefault("budget", timeout)
             if not sel.select(timeout=0.5):
                 continue
             data = os.read(proc.stdout.fileno(), 65536)
@@ -797,9 +798,8 @@ def main(argv: list[str] | None = None) -> int:
     say(f"timing since QEMU start: {seen}; total VM wall time {times['total']:.1f} s")
     if "extended" in times:
         say(
-            f"past the {args.timeout:.0f} s budget at {times['extended']:.0f} s with tests still "
-            f"ending: went on (up to twice the budget); this machine is slower now than when "
-            f"the budget was measured"
+            f"past the VM's {times['budget']:.0f} s budget with tests still ending: went on "
+            f"(up to twice it); this machine is slower now than when the budget was measured"
         )
 
     if outcome != "exited" or not rc_text.isdigit():

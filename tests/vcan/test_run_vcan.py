@@ -39,13 +39,17 @@ pytestmark = pytest.mark.vcan
 DURATION = "2"
 STEPS = 200
 START_TIMEOUT_S = scaled(60.0)
+# The stall watchdog's default (10 s) is a wait like the others: under emulation on a busy
+# host one step has taken longer.
+HANDSHAKE_TIMEOUT = f"{scaled(10.0):.3g}"
 
 
 def _run(tmp_path: Path, controller: str) -> dict:
     out, csv = tmp_path / controller, tmp_path / f"{controller}.csv"
     code = main(
         ["run", "paper-a", "--controller", controller, "--bus", f"socketcan:{CHANNEL}",
-         "--duration", DURATION, "--out", str(out), "--csv", str(csv), "--quiet"]
+         "--duration", DURATION, "--out", str(out), "--csv", str(csv), "--quiet",
+         "--handshake-timeout", HANDSHAKE_TIMEOUT]
     )  # fmt: skip
     assert code == 0
     log = read_log(out / "run.mcap")
@@ -148,7 +152,8 @@ def test_a_foreign_stop_on_vcan0_ends_the_run_disturbed(tmp_path):
     run = multiprocessing.get_context("fork").Process(
         target=_main_to,
         args=(["run", "paper-a", "--bus", f"socketcan:{CHANNEL}", "--duration", "20",
-               "--out", str(out), "--metrics", str(metrics), "--quiet"], stderr),
+               "--out", str(out), "--metrics", str(metrics), "--quiet",
+               "--handshake-timeout", HANDSHAKE_TIMEOUT], stderr),
     )  # fmt: skip
     run.start()
     try:
