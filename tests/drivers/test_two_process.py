@@ -187,12 +187,13 @@ def test_watchdog_zeroes_torque_when_the_controller_dies_and_recovers(bus):
     prev_deadline_ns = (after[zero - 1] if zero else before[-1])[5]
     assert deadline_ns - last_rx_ns > watchdog * 1e9
     assert prev_deadline_ns - last_rx_ns <= watchdog * 1e9
-    # Zero until valid commands return, then the torque again, watchdog cleared.
+    # Zero until valid commands return, then the torque again, watchdog cleared.  On an
+    # overloaded machine the new controller can lapse too (a second trip, seen in the VM at
+    # load 10): then the torque is zero again, for as long as the watchdog is tripped.
     tail = after[zero:]
-    recovered = next(i for i, r in enumerate(tail) if not r[2])
-    assert all(r[1] == 0.0 for r in tail[:recovered])
-    assert all(r[1] == 1000.0 for r in tail[recovered:])
-    assert p["trips"] == 1
+    assert any(not r[2] for r in tail), "the watchdog never cleared"
+    assert all(r[1] == (0.0 if r[2] else 1000.0) for r in tail)
+    assert p["trips"] >= 1
 
 
 @pytest.mark.parametrize("bus", ["remote"])
