@@ -94,8 +94,9 @@ def test_the_generated_reference_is_up_to_date():
 
 def test_a_traced_reader_records_kind_default_bounds_and_optional_keys():
     from bench.config import DocumentReader
+    from scripts.reference.keys import trace_keys
 
-    with gen.trace_keys() as keys:
+    with trace_keys() as keys:
         r = DocumentReader({"duration_s": 3.0, "grid": {"cells": 20}}, "x.yaml")
         r.number("duration_s")
         r.integer("seed", 0)
@@ -115,24 +116,33 @@ def test_a_traced_reader_records_kind_default_bounds_and_optional_keys():
 
 
 def test_a_scenario_key_without_prose_stops_the_generator(monkeypatch):
-    prose = dict(gen.SCENARIO_DOC)
+    from scripts.reference import config_pages
+    from scripts.reference.common import ProseError
+
+    prose = dict(config_pages.SCENARIO_DOC)
     del prose["grid.cells"]
-    monkeypatch.setattr(gen, "SCENARIO_DOC", prose)
-    with pytest.raises(gen.ProseError, match=r"grid\.cells"):
-        gen.render_scenario()
+    monkeypatch.setattr(config_pages, "SCENARIO_DOC", prose)
+    with pytest.raises(ProseError, match=r"grid\.cells"):
+        config_pages.render_scenario()
 
 
 def test_prose_for_a_key_the_code_does_not_read_stops_the_generator(monkeypatch):
-    monkeypatch.setattr(gen, "CAMPAIGN_DOC", {**gen.CAMPAIGN_DOC, "defaults.colour": "no"})
-    with pytest.raises(gen.ProseError, match=r"defaults\.colour"):
-        gen.render_campaign()
+    from scripts.reference import config_pages
+    from scripts.reference.common import ProseError
+
+    prose = {**config_pages.CAMPAIGN_DOC, "defaults.colour": "no"}
+    monkeypatch.setattr(config_pages, "CAMPAIGN_DOC", prose)
+    with pytest.raises(ProseError, match=r"defaults\.colour"):
+        config_pages.render_campaign()
 
 
 def test_the_cli_reference_lists_every_subcommand_and_flag():
     from bench.cli.main import build_parser
 
     page = (REPO / "docs" / "reference" / "cli.md").read_text()
-    for name, sub in gen._subcommands(build_parser()).items():
+    from scripts.reference.interface_pages import subcommands
+
+    for name, sub in subcommands(build_parser()).items():
         assert re.search(rf"^## {name}$", page, re.M), name
         for action in sub._actions:
             for flag in action.option_strings:
