@@ -738,41 +738,66 @@ class ControllerRole(Role):
                 self._fault(StaleFrameError, f"PLANT_MEAS seq={seq} after step {k}")
                 return None
             return step if self.port.check_step(frame, step) else None
+        return self._resolve_realtime(frame, now_ns)
+
+    def _resolve_realtime(self, frame: DecodedFrame, now_ns: int) -> int | None:
+        """Realtime: the step of a measurement, the plausible one its CRC was sent for.
+
+        Frames come in the order the plant sent them, but the wall clock places them only
+        roughly: a controller descheduled reads frames that queued behind it (its estimate
+        runs ahead of them), a plant descheduled skips steps (its next frame comes more than
+        half a wrap after the last: by the estimate, in the past).  So the step of a frame
+        after step k is the first after k with its seq whose CRC matches, up to a wrap past
+        the estimate; only when none matches is it an old one (stale, or a conflict for k)
+        or a CRC fault.
+        """
+        seq = frame.values["seq"]
+        k = self.k
+        codec = self.port.codec
         estimate = self._estimate(now_ns)
         if estimate is None:
             # A fresh start: the plant began less than a heartbeat ago.
             return seq if self.port.check_step(frame, seq) else None
         resolved = unwrap_step(seq, estimate)
         if k is None:
-            # The first measurement: a slow measurement path may deliver it several
-            # wraps behind the plant's heartbeat; its CRC tells which step it is.
-            back = range(resolved, resolved - _FIRST_SEARCH_WRAPS * SEQ_MODULO, -SEQ_MODULO)
-            step = self._step_by_crc(frame, back)
-            if step is not None:
+            return self._first_measurement(frame, resolved)
+        if frame.data == self._answered:
+            self._fault(RepeatedFrameError, f"PLANT_MEAS seq={seq} (step {k}) again")
+            return None
+        first = k + 1 + (seq - (k + 1)) % SEQ_MODULO
+        for step in range(first, max(first, resolved) + SEQ_MODULO + 1, SEQ_MODULO):
+            if codec.step_matches(frame, step):  # the oldest first: frames come in order
                 return step
-            return max(0, resolved) if self.port.check_step(frame, max(0, resolved)) else None
-        if resolved <= k:
-            if resolved == k and frame.data != self._answered:
+        old = first - SEQ_MODULO
+        if codec.step_matches(frame, old):
+            if old == k:
                 self._fault(ConflictFrameError, f"a second, different PLANT_MEAS for step {k}")
             else:
-                cls = RepeatedFrameError if resolved == k else StaleFrameError
-                self._fault(cls, f"PLANT_MEAS seq={seq} (step {resolved}) after step {k}")
+                self._fault(StaleFrameError, f"PLANT_MEAS seq={seq} (step {old}) after step {k}")
             return None
-        # Frames that queued while this process was descheduled arrive after the wall-clock
-        # estimate has run ahead of them: the step is the first after k with this seq whose
-        # CRC matches (a CRC fault only when none up to the estimate does).
-        first = k + 1 + (seq - (k + 1)) % SEQ_MODULO
-        step = self._step_by_crc(frame, range(first, resolved, SEQ_MODULO))
-        if step is not None:
-            return step
-        return resolved if self.port.check_step(frame, resolved) else None
+        self.port.check_step(frame, max(first, resolved))  # counts the crc fault
+        return None
 
-    def _step_by_crc(self, frame: DecodedFrame, steps: range) -> int | None:
-        """The first of ``steps`` (candidates with the frame's seq) its CRC was sent for;
-        ``None`` (nothing counted) when none is."""
-        for step in steps:
-            if step >= 0 and self.port.codec.step_matches(frame, step):
-                return step
+    def _first_measurement(self, frame: DecodedFrame, resolved: int) -> int | None:
+        """The step of the first realtime measurement after a plant heartbeat: the one step
+        its CRC matches from several wraps behind the heartbeat (a slow measurement path)
+        to a wrap past the estimate ``resolved``; ``None`` when none does (a CRC fault) or
+        several do."""
+        seq = frame.values["seq"]
+        assert self._plant_hb is not None  # what the estimate came from
+        low = max(0, self._plant_hb[0] - _FIRST_SEARCH_WRAPS * SEQ_MODULO)
+        first = low + (seq - low) % SEQ_MODULO
+        steps = range(first, max(first, resolved) + SEQ_MODULO + 1, SEQ_MODULO)
+        matches = [step for step in steps if self.port.codec.step_matches(frame, step)]
+        if len(matches) == 1:
+            return matches[0]
+        if matches:
+            # CRC-8 is affine in the step: some steps a wrap apart (16368 and 16384, …) match
+            # for every payload.  A wrong first step would put every frame after it out of
+            # reach; a frame left unanswered costs nothing, the next one decides.
+            logger.debug("controller: PLANT_MEAS seq=%d is any of steps %s", seq, matches)
+            return None
+        self.port.check_step(frame, max(first, resolved))  # counts the crc fault
         return None
 
     def _fault(self, cls: type[FrameFaultError], message: str, name: str = "PLANT_MEAS") -> None:
