@@ -756,8 +756,13 @@ class ControllerRole(Role):
         codec = self.port.codec
         estimate = self._estimate(now_ns)
         if estimate is None:
-            # A fresh start: the plant began less than a heartbeat ago.
-            return seq if self.port.check_step(frame, seq) else None
+            # A fresh start: the plant began less than a heartbeat ago, the step is seq.
+            # Otherwise this controller joined a running plant (a restarted one): nothing
+            # places the frame before the plant's heartbeat says where it is; not a fault.
+            if codec.step_matches(frame, seq):
+                return seq
+            logger.debug("controller: PLANT_MEAS seq=%d before any plant heartbeat", seq)
+            return None
         resolved = unwrap_step(seq, estimate)
         if k is None:
             return self._first_measurement(frame, resolved)

@@ -610,3 +610,22 @@ def test_realtime_old_repeated_and_second_frames_are_still_told_apart(realtime_c
     role.handle(_measurement(8, Codec(run_id=CODEC.run_id + 1)), now)
     assert answered == list(range(10))
     assert role.port.faults.as_dict() == {"repeated": 1, "stale": 1, "conflict": 1, "crc": 1}
+
+
+def test_realtime_controller_joining_a_running_plant_waits_for_its_heartbeat(
+    realtime_controller,
+):
+    """A controller started while the plant runs (a restarted one): the measurements
+    before the plant's first heartbeat cannot be placed, and are neither answered nor
+    counted (they were counted as CRC faults: a restart made the run disturbed); from the
+    heartbeat on, each is its own step."""
+    role, answered = realtime_controller
+    for i, step in enumerate(range(540, 545)):
+        role.handle(_measurement(step), i * PERIOD_NS)
+    role.handle(_plant_heartbeat(544), 4 * PERIOD_NS)
+    for i, step in enumerate(range(545, 560)):
+        role.handle(_measurement(step), (5 + i) * PERIOD_NS)
+    assert answered == list(range(545, 560))
+    assert role.port.faults.as_dict() == {}
+    role.handle(_measurement(560, Codec(run_id=CODEC.run_id + 1)), 20 * PERIOD_NS)
+    assert role.port.faults.as_dict() == {"crc": 1}
