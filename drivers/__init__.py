@@ -15,7 +15,8 @@ No physics and no control live here.  The modules, bottom up:
 * :mod:`drivers.port` — ``Port(bus, codec, node=…, link=…, tap=…)``: what a node talks to.
 * :mod:`drivers.runtime` — ``NodeLoop(role)`` (receive, dispatch, heartbeat, bench control)
   and ``run_in_process(loops)``; :mod:`drivers.clocks` — the realtime schedule.
-* :mod:`drivers.handshake` — the plant role (lockstep handshake, realtime watchdog) and
-  the controller role; :mod:`drivers.supervisor` — the orchestrator's side.
+* :mod:`drivers.handshake` — the plant role (lockstep handshake, realtime watchdog);
+  :mod:`drivers.controller_role` — the controller role; :mod:`drivers.supervisor` — the
+  orchestrator's side.
 * :mod:`drivers.busload` — bits per frame with stuffing, bus load.
 """

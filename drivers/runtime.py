@@ -1,7 +1,7 @@
 """The node runtime loop: receive, decode, dispatch, send, heartbeat.
 
 A node is a *role* (a steppable state machine: :class:`Role`, see
-:mod:`drivers.handshake` for the plant and controller roles) driven by a
+:mod:`drivers.handshake` and :mod:`drivers.controller_role` for the roles) driven by a
 :class:`NodeLoop`.  The loop owns nothing but time: it waits in the port until the
 role's next wake-up or the next heartbeat, hands every good frame to the role, handles
 the bench control frames (start, stop, reset), and sends the node's heartbeat every

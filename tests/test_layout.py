@@ -25,7 +25,6 @@ ALLOWED = {
 LONG_FILES = {
     "bench/recording/recorder.py": "one class whose per-topic encoders are its hot path",
     "bench/session/orchestrator.py": "one steppable class: set-up, poll, side channel, end",
-    "drivers/handshake.py": "the plant and controller roles of one protocol, side by side",
 }
 MAX_LINES = 600
 

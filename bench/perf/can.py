@@ -26,7 +26,8 @@ from typing import Any
 
 from drivers.busload import bus_load, frame_bits
 from drivers.codec import Codec
-from drivers.handshake import ControllerConfig, ControllerRole, PlantConfig, plant_role
+from drivers.controller_role import ControllerConfig, ControllerRole
+from drivers.handshake import PlantConfig, plant_role
 from drivers.port import Port
 from drivers.runtime import NodeLoop, run_in_process
 from plant_emulator.model import PlantOutput

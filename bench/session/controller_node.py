@@ -3,7 +3,7 @@
 A thin adapter: it turns the measurement frames the role hands over into the
 :class:`~controllers.base.Measurement` the law declares it needs (the truth fields only
 for laws that need PLANT_TRUTH), and the law's torque into the command.  The bus I/O,
-the handshake and the timeouts are :mod:`drivers.handshake`.
+the handshake and the timeouts are :mod:`drivers.controller_role`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from bench.session.build import needs_truth
 from controllers.base import Controller, Measurement
-from drivers.handshake import ControlLaw, ControllerConfig, ControllerRole, MeasurementFrame
+from drivers.controller_role import ControlLaw, ControllerConfig, ControllerRole, MeasurementFrame
 from drivers.impairments import LinkImpairments
 from drivers.port import Port, Tap, open_port
 from drivers.runtime import NodeLoop, node_parser, run_node_process

@@ -218,6 +218,7 @@ class RunSession:
             "bench.session.plant_node",
             "bench.session.controller_node",
             "drivers.handshake",
+            "drivers.controller_role",
         ):
             importlib.import_module(module)
         opts = self.options

@@ -11,7 +11,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 if TYPE_CHECKING:
-    from drivers.handshake import MeasurementFrame, StepRecord
+    from drivers.controller_role import MeasurementFrame
+    from drivers.handshake import StepRecord
 
 
 class PlantRow(NamedTuple):

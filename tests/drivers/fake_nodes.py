@@ -25,14 +25,8 @@ from typing import Any
 from bench.units import seconds_to_ns
 from drivers.bus import BusSession, open_bus
 from drivers.codec import Codec
-from drivers.handshake import (
-    ControllerConfig,
-    ControllerRole,
-    MeasurementFrame,
-    PlantConfig,
-    StepRecord,
-    plant_role,
-)
+from drivers.controller_role import ControllerConfig, ControllerRole, MeasurementFrame
+from drivers.handshake import PlantConfig, StepRecord, plant_role
 from drivers.impairments import LinkImpairments, PathImpairment
 from drivers.link import Link
 from drivers.port import Port

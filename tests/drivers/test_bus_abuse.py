@@ -16,8 +16,9 @@ import can
 import pytest
 
 from drivers.codec import Codec
+from drivers.controller_role import ControllerConfig, ControllerRole
 from drivers.faults import DISTURBANCE_KINDS, disturbances
-from drivers.handshake import ControllerConfig, ControllerRole, PlantConfig, plant_role
+from drivers.handshake import PlantConfig, plant_role
 from drivers.port import Port
 from drivers.runtime import BenchCommand, NodeLoop, NodeState, run_in_process
 from drivers.supervisor import Supervisor

@@ -11,13 +11,8 @@ import pytest
 from bench.errors import HandshakeTimeoutError
 from drivers.clocks import Schedule
 from drivers.codec import Codec
-from drivers.handshake import (
-    ControllerConfig,
-    ControllerRole,
-    PlantConfig,
-    plant_role,
-    unwrap_step,
-)
+from drivers.controller_role import ControllerConfig, ControllerRole
+from drivers.handshake import PlantConfig, plant_role, unwrap_step
 from drivers.impairments import LinkImpairments, PathImpairment
 from drivers.link import Link
 from drivers.port import Port
