@@ -7,7 +7,8 @@ size (drill pipe, optionally a tapered second pipe, heavy-weight, collars; the h
 weight and the collars of equal length in a quarter of the wells, so of equal transport
 time: one steel per well), friction factors (μ_s > μ_k, a tenth of the wells without
 velocity weakening), mud, damping, the top drive's inertia and torque limit, a lumped BHA
-and a two-plateau reference.  The static break-away torque ``∫ r_o μ_s F_N dx`` (soft
+and a two-plateau reference on the paper's timing, stretched for a string whose first
+torsional period is longer than the paper's plateau allows for (:func:`time_plan`).  The static break-away torque ``∫ r_o μ_s F_N dx`` (soft
 string, the plant's own normal force) is kept below 90 % of the torque limit: friction
 factors are scaled down to fit (not below :data:`MU_STATIC_MIN`), else the drive is the
 next class up, else the well is drawn again.
@@ -23,6 +24,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,12 +34,12 @@ import yaml
 
 from bench.campaign.wellpath import SHAPES, draw_plan, stations, survey_csv
 from bench.errors import ConfigError
-from controllers.transfer import friction_torque_nm
+from controllers.transfer import first_torsional_frequency_rad_s, friction_torque_nm
 from plant_emulator.params import FrictionParams, Section, StringParams
 from plant_emulator.survey import soft_string_normal_force
 
-#: Bumped whenever a seed would give other wells.
-GENERATOR_VERSION = 1
+#: Bumped whenever a seed would give other wells (2: the time plan follows the period).
+GENERATOR_VERSION = 2
 
 INCH_M = 0.0254
 
@@ -80,6 +82,47 @@ BREAKAWAY_SHARE_MAX = 0.9
 #: Range of the top drives' torque limits, N·m.
 DRIVE_LIMITS_NM = (25e3, 100e3)
 
+#: The paper's time plan (its reference (66)): the first change at 20 s, 40 s from each
+#: change to the next (and from the last to the end), 10 s mollifier ramps.
+PAPER_START_S, PAPER_PLATEAU_S, PAPER_RAMP_S = 20.0, 40.0, 10.0
+#: First-mode periods a plateau holds: the paper's 40 s on its own string (scenario C,
+#: T1 = 6.6 s with the top drive held) hold 6.
+PLATEAU_PERIODS = 6.0
+
+
+@dataclass(frozen=True)
+class TimePlan:
+    """When a well's reference changes, how long its ramps take, when its run ends (s)."""
+
+    stretch: float
+    changes_s: tuple[float, float]
+    ramp_s: float
+    duration_s: float
+
+
+def time_plan(first_period_s: float) -> TimePlan:
+    """The paper's time plan, stretched so each plateau holds :data:`PLATEAU_PERIODS`
+    periods of the string's first torsional mode (docs/background/population.md).
+
+    A law damps the string's ringing a round trip at a time, so what it needs to settle is
+    a number of periods, not seconds: the paper's 40 s give scenario C six, and a 6 km
+    string's 11 s period would get 3.6.  Plateaus and ramps (a ramp's excitation of the
+    mode goes with its length in periods) are stretched by
+    ``max(1, PLATEAU_PERIODS·T1/PAPER_PLATEAU_S)``; a shorter string keeps the paper's
+    timing (its break-away and wind-up do not shrink with the period), and the rest before
+    the first change, where nothing moves, stays 20 s.
+
+    Parameters
+    ----------
+    first_period_s : float
+        The string's first torsional period ``2π/Ω₁``, s (top drive held).
+    """
+    stretch = round(max(1.0, PLATEAU_PERIODS * first_period_s / PAPER_PLATEAU_S), 3)
+    plateau = round(PAPER_PLATEAU_S * stretch, 1)
+    ramp = round(PAPER_RAMP_S * stretch, 1)
+    second = PAPER_START_S + plateau
+    return TimePlan(stretch, (PAPER_START_S, second), ramp, second + plateau)
+
 
 @dataclass(frozen=True)
 class PopulationSpec:
@@ -112,6 +155,8 @@ class Well:
     document: dict[str, Any]
     survey: str
     features: dict[str, Any]
+    #: The reference timing's rule and numbers, for the file's header comment.
+    timing: str = ""
 
 
 def _tube(od_in: float, id_in: float) -> tuple[float, float, float]:
@@ -223,8 +268,11 @@ def _try_well(rng: np.random.Generator, name: str, seed_note: str) -> Well | Non
     second = float(round(rng.uniform(40.0, 150.0)))
     if abs(second - first) < 20.0:
         second = first - 20.0 if first - 20.0 >= 40.0 else first + 20.0
+    td, bha = float(f"{td:.5g}"), float(f"{bha:.4g}")  # as written
     string = _string(sections, td, bha)
     times = string.transport_times_s
+    period = 2.0 * math.pi / first_torsional_frequency_rad_s(string)
+    plan_t = time_plan(period)
     survey = survey_csv(plan, rows, name)
     mu_s, mu_k = float(f"{mu_s:.4g}"), float(f"{mu_s * ratio:.4g}")
     limit = float(round(limit, -2))
@@ -237,13 +285,20 @@ def _try_well(rng: np.random.Generator, name: str, seed_note: str) -> Well | Non
         f"{count} sections in a {hole} hole, static break-away {static / 1e3:.1f} kN·m "
         f"(kinetic {kinetic / 1e3:.1f}) against a {limit / 1e3:.0f} kN·m drive."
     )
+    timing = (
+        f"Reference timing: the paper's (changes at 20 and 60 s, 10 s ramps, 100 s) "
+        f"stretched by {plan_t.stretch:g} = max(1, {PLATEAU_PERIODS:g} x T1 / "
+        f"{PAPER_PLATEAU_S:g} s), so that each plateau holds {PLATEAU_PERIODS:g} periods of "
+        f"the first torsional mode (T1 = {period:.2f} s, top drive held) as the paper's "
+        "does on its own string; a shorter period keeps the paper's timing."
+    )
     document = {
         "name": name,
         "description": description,
         "string": {
             "sections": sections,
-            "top_drive_inertia_kgm2": float(f"{td:.5g}"),
-            "bha_inertia_kgm2": float(f"{bha:.4g}"),
+            "top_drive_inertia_kgm2": td,
+            "bha_inertia_kgm2": bha,
             "damping_per_s": float(f"{damping:.3g}"),
         },
         "friction": {
@@ -255,10 +310,10 @@ def _try_well(rng: np.random.Generator, name: str, seed_note: str) -> Well | Non
         },
         "grid": {"cells": 500},
         "reference": [
-            {"at_s": 20.0, "to_rpm": first, "ramp_s": 10.0},
-            {"at_s": 60.0, "to_rpm": second, "ramp_s": 10.0},
+            {"at_s": plan_t.changes_s[0], "to_rpm": first, "ramp_s": plan_t.ramp_s},
+            {"at_s": plan_t.changes_s[1], "to_rpm": second, "ramp_s": plan_t.ramp_s},
         ],
-        "duration_s": 100.0,
+        "duration_s": plan_t.duration_s,
         "control_period_s": 0.01,
         "actuator": {"torque_limit_nm": limit},
         "controller": {"name": "stiff_pi"},
@@ -289,7 +344,9 @@ def _try_well(rng: np.random.Generator, name: str, seed_note: str) -> Well | Non
         "first_rpm": first,
         "second_rpm": second,
     }
-    return Well(name, document, survey, features)
+    features["first_period_s"] = round(period, 3)
+    features["time_stretch"] = plan_t.stretch
+    return Well(name, document, survey, features, timing)
 
 
 def _pairs(values: tuple[float, ...]) -> list[tuple[float, float]]:
@@ -322,7 +379,9 @@ def write_population(spec: PopulationSpec, root: Path) -> Path:
         for well in wells:
             (folder / f"{well.name}.csv").write_text(well.survey)
             text = yaml.safe_dump(well.document, sort_keys=False, width=100, allow_unicode=True)
-            (folder / f"{well.name}.yaml").write_text(f"# {well.document['description']}\n{text}")
+            lines = [well.document["description"], *textwrap.wrap(well.timing, 88)]
+            header = "".join(f"# {line}\n" for line in lines)
+            (folder / f"{well.name}.yaml").write_text(header + text)
         partial = folder / "wells.csv.part"
         partial.write_text(index)
         partial.replace(target)  # last, so that a half-written folder is never reused

@@ -3,11 +3,16 @@
 # vertical, J, S, horizontal and extended-reach wells of 1000-6000 m, strings of 2-4
 # sections, friction, mud, drives; docs/background/population.md has the distributions,
 # the success rate per law and where each fails).  The wells are written once per seed to
-# logs/populations/population-v1-seed1-n60/ as ordinary scenario files: any case reruns by
+# logs/populations/population-v2-seed1-n60/ as ordinary scenario files: any case reruns by
 # hand, e.g.
-#   drillbench simulate logs/populations/population-v1-seed1-n60/well-017.yaml \
+#   drillbench simulate logs/populations/population-v2-seed1-n60/well-017.yaml \
 #     --controller mid --set controller.disturbance_rejection=true
 # `drillbench campaign wells --seed 7` draws another population of the same size.
+#
+# Each well runs for its own duration: the paper's time plan (changes at 20 and 60 s,
+# 10 s ramps, 100 s) stretched so that each plateau holds six periods of the string's
+# first torsional mode, as the paper's does on its own string (the rule and its numbers
+# are in each well file's header; docs/background/population.md "The time plan").
 #
 # Every law runs with its defaults.  The criteria are the issue's pass (no stick-slip
 # event, less than 5 rpm peak-to-peak on each plateau) and the drive's effort: at the
@@ -19,7 +24,7 @@
 # about 0.1 s; a law that does so all the time is chattering).  No expected failures: the summary is the
 # success rate, the exit status 1 when any case fails.
 #
-# Cost: 720 cases of 100 s at 10-13 s of CPU each (about 2.4 CPU-hours);
+# Cost: 720 cases of 100-155 s at 10-20 s of CPU each (about 2.7 CPU-hours);
 # docs/background/population.md says what was run and measured.
 name: wells
 description: >-
@@ -32,7 +37,6 @@ matrix:
 defaults:
   clock: lockstep
   bus: none             # the bus-less loop (the frames' encoding kept): the physics, not the bus
-  duration_s: 100
   timeout_s: 900
   profile_hz: 0
 criteria:
