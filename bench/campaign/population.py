@@ -8,8 +8,9 @@ weight and the collars of equal length in a quarter of the wells, so of equal tr
 time: one steel per well), friction factors (μ_s > μ_k, a tenth of the wells without
 velocity weakening), mud, damping, the top drive's inertia and torque limit, a lumped BHA
 and a two-plateau reference on the paper's timing, stretched for a string whose first
-torsional period is longer than the paper's plateau allows for (:func:`time_plan`).  The static break-away torque ``∫ r_o μ_s F_N dx`` (soft
-string, the plant's own normal force) is kept below 90 % of the torque limit: friction
+torsional period is longer than the paper's plateau allows for (:func:`time_plan`).
+The static break-away torque ``∫ r_o μ_s F_N dx`` (soft string, the plant's own normal
+force) is kept below 90 % of the torque limit: friction
 factors are scaled down to fit (not below :data:`MU_STATIC_MIN`), else the drive is the
 next class up, else the well is drawn again.
 
