@@ -83,14 +83,23 @@ Tuning (defaults; formula and source)
 * ``k_0_per_s``: the top drive follows ω* at rate K_0; default ``1/(5h)`` = 20 1/s for
   h = 10 ms (inside the discrete stability limit ``K_0·h < 1``; a 50 ms lag, small
   against the 10 s reference ramps).
-* ``cutoff_hz``: the zero-phase smoothing, 5 Hz (a 29-tap window at h = 10 ms): above
-  the string's first torsional modes (< 1 Hz), and low enough that a model error on the
-  wave speed does not turn the law's absorption and junction compensation into
-  amplification: with the pipe's G off by ±5 % (transport time ±12 ms) paper-a still
+* ``cutoff_hz``: the zero-phase smoothing, the larger of 5 Hz (a 29-tap window at
+  h = 10 ms) and the BHA's corner ``a/2π`` (a = ζ_N/I_BHA, :func:`default_cutoff_hz`).
+  5 Hz is above the string's first torsional modes (< 1 Hz), and low enough that a model
+  error on the wave speed does not turn the law's absorption and junction compensation
+  into amplification: with the pipe's G off by ±5 % (transport time ±12 ms) paper-a still
   tracks at 5 Hz, while at 7.5 or 10 Hz it rings (residual 7-11 rpm); ±10 % fails at any
   cut-off tried.  Its future half reaches a few samples past the collar's exact
   look-ahead (those use the held top input); at 2 Hz it reaches far past and the law
   goes unstable.  The paper ([59], §V-C) asks only that the filter be "well-tuned".
+  *The BHA's corner:* the BHA follows the downgoing wave up to ``a`` and returns it as
+  ``β_N = (a − s)/(a + s)·α_N`` (a free end below the corner); the law cancels that
+  reflection at each junction (``a2·β``, then divides by ``a1``).  Smoothed below ``a``
+  the cancellation misses the band where the BHA still reflects, and it comes back up the
+  string amplified by ``1/a1``: on generated wells with a heavy collar on a light BHA
+  (a = 40-80 1/s, 6-13 Hz, against the paper's 22 1/s) the law chattered limit to limit
+  at 9 Hz with an exact model and passed with the cut-off at the corner
+  (docs/background/population.md).  The paper's strings keep 5 Hz.
 * ``observer_cutoff_hz`` (output feedback): the observer's low-pass on ω_TD and the
   pipe torque estimated from ω̇_TD (eq 58), 5 Hz.  The torque estimate amplifies the
   speed noise by ``I_TD/(ζ₁·h)`` ≈ 580 before filtering.
@@ -125,6 +134,9 @@ from controllers.observer import (
 )
 from plant_emulator.params import StringParams
 
+#: The smoothing's cut-off for the pipe's sake, Hz (the module docstring, Tuning).
+PIPE_CUTOFF_HZ = 5.0
+
 
 @dataclass(frozen=True)
 class RecursiveParams(ControllerParams):
@@ -137,9 +149,10 @@ class RecursiveParams(ControllerParams):
         :func:`default_bha_rate_per_s` minus ζ_N/I_BHA.
     k_0_per_s : float or None
         Top-drive gain K_0, 1/s; ``None``: 1/(5 h).
-    cutoff_hz : float
+    cutoff_hz : float or None
         −3 dB point of the zero-phase smoothing of the predicted upgoing waves (and of
-        the first-order low-pass on the measured-minus-model β at the top), Hz.
+        the first-order low-pass on the measured-minus-model β at the top), Hz; ``None``:
+        :func:`default_cutoff_hz` (the larger of 5 Hz and the BHA's corner).
     output_feedback : bool
         Use the boundary-state observer on ω_TD and the motor torque instead of the
         truth frame and the pipe torque.
@@ -154,7 +167,7 @@ class RecursiveParams(ControllerParams):
 
     k_d_per_s: float | None = None
     k_0_per_s: float | None = None
-    cutoff_hz: float = 5.0
+    cutoff_hz: float | None = None
     output_feedback: bool = False
     observer_cutoff_hz: float = 5.0
     noise_rad_s: float = 0.0
@@ -168,6 +181,8 @@ class RecursiveParams(ControllerParams):
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
         for name in ("cutoff_hz", "observer_cutoff_hz"):
             value = getattr(self, name)
+            if value is None and name == "cutoff_hz":
+                continue
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
         if not (math.isfinite(self.integral_rate_per_s) and self.integral_rate_per_s >= 0):
@@ -193,6 +208,14 @@ def default_bha_rate_per_s(string: StringParams) -> float:
     lower = string.sections[-1]
     inertia = string.bha_inertia_kgm2 + lower.inertia_per_length_kgm * lower.length_m
     return 1.5 * string.sections[0].impedance_nms / inertia
+
+
+def default_cutoff_hz(string: StringParams, period_s: float) -> float:
+    """Default cut-off of the zero-phase smoothing, Hz: the larger of
+    :data:`PIPE_CUTOFF_HZ` and the BHA's corner ``ζ_N/(2π·I_BHA)``, at most a quarter of
+    the sampling rate (the module docstring says why)."""
+    corner = string.sections[-1].impedance_nms / (2.0 * math.pi * string.bha_inertia_kgm2)
+    return min(max(PIPE_CUTOFF_HZ, corner), 0.25 / period_s)
 
 
 class Recursive(Controller):
@@ -247,7 +270,10 @@ class Recursive(Controller):
         # ω_DH at t + t_tot; β^{i+1} at the junction i→i+1 at t + T_i (up[i+1] read
         # t_{i+1} earlier) and β¹(·, 0) = up[0](· − t_1), each at M samples either side
         # for the zero-phase smoothing
-        self._smooth = binomial_weights(params.cutoff_hz, h)
+        self.cutoff_hz = (
+            default_cutoff_hz(context.string, h) if params.cutoff_hz is None else params.cutoff_hz
+        )
+        self._smooth = binomial_weights(self.cutoff_hz, h)
         half = len(self._smooth) // 2
         self._half = half
         outputs = [
@@ -262,7 +288,7 @@ class Recursive(Controller):
                 outputs.append(PredictorOutput("up", section, centre + j))
         self._rows_per_beta = 2 * half + 2
         self.predictor = LinearPredictor(m, outputs, lead, speed_steps)
-        self._err_gain = 1.0 - math.exp(-2.0 * math.pi * params.cutoff_hz * h)
+        self._err_gain = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * h)
         self._err_f = 0.0  # low-passed measured-minus-model β at the top, rad/s
         self._u_d = 0.0  # mode-2 disturbance torque of this step, N·m
         self._k = -1
