@@ -5,11 +5,14 @@ built-in scenario (the same physics under another name gives the same choices)."
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
+import yaml
 
 import controllers
+from bench.cli.main import main
 from bench.config import build_scenario, load_scenario
 from bench.session.build import build_context, build_controller
 from controllers.base import Measurement, Mode
@@ -130,6 +133,77 @@ def test_the_same_physics_under_another_name_makes_the_same_choices():
         a = controllers.create(name, block, build_context(original))
         b = controllers.create(name, block, build_context(renamed))
         assert a.break_mode == b.break_mode
-        for attr in ("impedance_gain", "predicting", "absorbing", "release_hold_s"):
+        for attr in ("impedance_gain", "predicting", "absorbing", "release_hold_s", "cutoff_hz"):
             if hasattr(a, attr):
                 assert getattr(a, attr) == getattr(b, attr), (name, attr)
+
+
+# A heavy collar on a light BHA (a generated J-well's string: 1131 m of 6 5/8 in pipe,
+# 108 m of heavy-weight, 114 m of 9 1/2 in collars, a 101.5 kg·m² BHA): a = ζ_N/I_BHA is
+# 77 1/s, a corner of 12.2 Hz against the paper's 3.5 Hz.
+HEAVY_COLLAR = {
+    "name": "heavy-collar",
+    "string": {
+        "sections": [
+            {"length_m": 1131.0, "area_m2": 0.00459524, "polar_moment_m4": 2.91695e-05,
+             "shear_modulus_pa": 7.068e10, "density_kg_m3": 7905.0, "outer_radius_m": 0.084137},
+            {"length_m": 108.0, "area_m2": 0.00955619, "polar_moment_m4": 3.20907e-05,
+             "shear_modulus_pa": 7.068e10, "density_kg_m3": 7905.0, "outer_radius_m": 0.06985},
+            {"length_m": 114.0, "area_m2": 0.04117, "polar_moment_m4": 0.000329525,
+             "shear_modulus_pa": 7.068e10, "density_kg_m3": 7905.0, "outer_radius_m": 0.12065},
+        ],
+        "top_drive_inertia_kgm2": 1930.7,
+        "bha_inertia_kgm2": 101.5,
+        "damping_per_s": 0.0603,
+    },
+    "friction": {"mu_static": 0.4227, "mu_kinetic": 0.3677, "omega_c_rad_s": 1.62,
+                 "survey": "heavy.csv", "mud_density_kg_m3": 1756.0},
+    "grid": {"cells": 500},
+    "reference": [{"at_s": 20, "to_rpm": 60, "ramp_s": 10}],
+    "duration_s": 40,
+    "control_period_s": 0.01,
+    "actuator": {"torque_limit_nm": 33300},
+    "controller": {"name": "recursive", "disturbance_rejection": True},
+}  # fmt: skip
+
+
+def _heavy_collar_file(tmp_path) -> str:
+    (tmp_path / "heavy.csv").write_text(
+        "md_m,inc_deg,azi_deg\n0,0,0\n400,0,0\n750,25,0\n1353,25,0\n"
+    )
+    path = tmp_path / "heavy.yaml"
+    path.write_text(yaml.safe_dump(HEAVY_COLLAR, sort_keys=False))
+    return str(path)
+
+
+def test_the_recursive_smoothing_keeps_the_band_where_the_bha_reflects(tmp_path):
+    """cutoff_hz: the larger of 5 Hz and ζ_N/(2π·I_BHA), worked by hand from the file."""
+    collar = HEAVY_COLLAR["string"]["sections"][-1]
+    zeta_n = collar["polar_moment_m4"] * math.sqrt(
+        collar["shear_modulus_pa"] * collar["density_kg_m3"]
+    )
+    corner_hz = zeta_n / (2 * math.pi * HEAVY_COLLAR["string"]["bha_inertia_kgm2"])
+    assert corner_hz == pytest.approx(12.2, abs=0.05)
+    law = build_controller(load_scenario(_heavy_collar_file(tmp_path)))
+    assert law.cutoff_hz == pytest.approx(corner_hz, rel=1e-9)
+    for name in ("paper-a", "paper-b", "paper-c"):  # a = 22 1/s: the pipe's 5 Hz
+        assert controllers.create("recursive", {}, context(name)).cutoff_hz == 5.0
+    given = controllers.create("recursive", {"cutoff_hz": 7.5}, context("paper-c"))
+    assert given.cutoff_hz == 7.5
+
+
+def test_smoothed_below_the_bha_corner_the_recursive_law_chatters_limit_to_limit(tmp_path):
+    """Through the command line: the heavy collar's release with the rule's cut-off, and
+    with the pipe's 5 Hz (what the default was): 5 Hz sticks the bit again and slews the
+    torque limit to limit; the corner's does neither."""
+    path = _heavy_collar_file(tmp_path)
+    runs = {}
+    for label, extra in (("rule", []), ("5 Hz", ["--set", "controller.cutoff_hz=5"])):
+        out = tmp_path / f"{label}.json"
+        assert main(["simulate", path, "--metrics", str(out), "--quiet", *extra]) == 0
+        runs[label] = json.loads(out.read_text())
+    rule, old = runs["rule"], runs["5 Hz"]
+    assert rule["stick_slip_events"] == 0 and rule["torque_rate_rms_nm_s"] < 300e3
+    assert rule["torque_limit_fraction"] < 0.05
+    assert old["stick_slip_events"] >= 1 and old["torque_rate_rms_nm_s"] > 500e3
+    assert old["torque_hf_pp_nm"] > 3 * rule["torque_hf_pp_nm"]
