@@ -4,7 +4,9 @@ user reruns by hand, and a campaign matrix over it (``drillbench campaign``)."""
 from __future__ import annotations
 
 import json
+import math
 
+import numpy as np
 import pytest
 import yaml
 
@@ -156,3 +158,70 @@ def test_the_built_in_wells_campaign_covers_every_law_with_and_without_the_rejec
     assert set(axes["disturbance_rejection"]) == {"on", "off"}
     metrics = {c.metric for c in campaign.criteria}
     assert {"torque_rate_rms_nm_s", "torque_limit_fraction", "torque_hf_pp_nm"} <= metrics
+
+
+def _first_period_fe_s(string, elements_per_section: int = 400) -> float:
+    """The first torsional period with the top held, by finite elements (linear shaft
+    elements, consistent inertia, the BHA lumped at the bottom): an independent check of
+    the transfer-matrix root behind the time plan."""
+    from scipy.linalg import eigh
+
+    n = len(string.sections) * elements_per_section
+    stiffness = np.zeros((n + 1, n + 1))
+    inertia = np.zeros((n + 1, n + 1))
+    node = 0
+    for section in string.sections:
+        le = section.length_m / elements_per_section
+        k = section.shear_modulus_pa * section.polar_moment_m4 / le
+        m = section.density_kg_m3 * section.polar_moment_m4 * le / 6.0
+        for _ in range(elements_per_section):
+            idx = np.ix_([node, node + 1], [node, node + 1])
+            stiffness[idx] += k * np.array([[1.0, -1.0], [-1.0, 1.0]])
+            inertia[idx] += m * np.array([[2.0, 1.0], [1.0, 2.0]])
+            node += 1
+    inertia[n, n] += string.bha_inertia_kgm2
+    lowest = eigh(stiffness[1:, 1:], inertia[1:, 1:], eigvals_only=True, subset_by_index=[0, 0])
+    return 2.0 * math.pi / math.sqrt(lowest[0])
+
+
+def test_each_wells_time_plan_gives_its_plateaus_six_first_mode_periods(tmp_path):
+    """The written files' reference and duration: the paper's plan (20 s, 40 s plateaus,
+    10 s ramps) stretched by max(1, 6·T1/40 s), T1 from finite elements; the header says
+    so with the numbers; a short string keeps the paper's plan."""
+    folder = write_population(PopulationSpec(1, 12), tmp_path)
+    index = {row["name"]: row for row in read_index(folder)}
+    stretched = 0
+    for name, row in index.items():
+        path = folder / f"{name}.yaml"
+        scenario = load_scenario(str(path))
+        period = _first_period_fe_s(scenario.string)
+        assert float(row["first_period_s"]) == pytest.approx(period, rel=2e-3)
+        stretch = max(1.0, 6.0 * period / 40.0)
+        assert float(row["time_stretch"]) == pytest.approx(stretch, abs=2e-3)
+        first, second = scenario.document["reference"]
+        assert first["at_s"] == 20.0
+        assert second["at_s"] == pytest.approx(20.0 + 40.0 * stretch, abs=0.2)
+        assert first["ramp_s"] == second["ramp_s"] == pytest.approx(10.0 * stretch, abs=0.1)
+        assert scenario.duration_s == pytest.approx(20.0 + 80.0 * stretch, abs=0.3)
+        header = " ".join(line[2:] for line in path.read_text().splitlines() if line[:2] == "# ")
+        assert f"stretched by {float(row['time_stretch']):g} = max(1, 6 x T1 / 40 s)" in header
+        assert f"T1 = {float(row['first_period_s']):.2f} s" in header
+        stretched += stretch > 1.0
+    assert 0 < stretched < len(index)  # long strings stretched, short ones not
+
+
+def test_the_wells_campaign_runs_each_well_for_its_own_time_plan(tmp_path):
+    """Through the command line: no campaign-wide duration, so a stretched well runs its
+    own (the metrics' windows start at its reference changes)."""
+    campaign = load_campaign("wells")
+    assert campaign.defaults.duration_s is None
+    folder = write_population(PopulationSpec(1, 1), tmp_path)  # well-000: 4827 m, T1 9 s
+    scenario = load_scenario(str(folder / "well-000.yaml"))
+    first, second = scenario.document["reference"]
+    assert second["at_s"] > 60.0 and scenario.duration_s > 100.0
+    out = tmp_path / "m.json"
+    code = main(["simulate", str(folder / "well-000.yaml"), "--metrics", str(out), "--quiet"])
+    assert code == 0
+    metrics = json.loads(out.read_text())
+    assert metrics["duration_s"] == pytest.approx(scenario.duration_s)
+    assert [w["start_s"] for w in metrics["windows"]] == [first["at_s"], second["at_s"]]
