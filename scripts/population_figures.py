@@ -1,7 +1,7 @@
 """The success rate per law and where each fails, from a `wells` campaign's results.
 
     python scripts/population_figures.py logs/campaigns/<time>_wells \\
-        --wells logs/populations/population-v1-seed1-n60 --out docs/figures/population
+        --wells logs/populations/population-v2-seed1-n60 --out docs/figures/population
 
 Reads the campaign's ``summary.json`` (every case's metrics and verdict) and the
 population's ``wells.csv`` (what each well is), and writes ``success.md`` (the rate per
