@@ -207,7 +207,9 @@ def test_a_crashing_or_hanging_case_is_an_error_and_the_campaign_goes_on(
         matrix={"scenario": ["paper-a"], "controller": ["ztorque", "stiff_pi", "softtorque"]},
         defaults={
             "duration_s": 2,
-            "timeout_s": 1.5 if kind == "hang" else 60,
+            # the hung case waits its whole timeout; the others must finish inside it on
+            # a loaded machine (1.5 s was overrun at load 14)
+            "timeout_s": 10 if kind == "hang" else 60,
             "profile_hz": 0,
             "set": {"reference": EARLY_REFERENCE},
         },
