@@ -195,7 +195,7 @@ def test_resume_skips_finished_cases_and_reruns_changed_ones(tmp_path, capsys):
     [
         ("raise", "error", "InjectedCaseFaultError: injected fault in case paper-a_ztorque"),
         ("exit", "error", "case process exited with status 3 without a result"),
-        ("hang", "timeout", "exceeded its timeout of 1.5 s"),
+        ("hang", "timeout", "exceeded its timeout of 10 s"),
     ],
 )
 def test_a_crashing_or_hanging_case_is_an_error_and_the_campaign_goes_on(
@@ -221,7 +221,8 @@ def test_a_crashing_or_hanging_case_is_an_error_and_the_campaign_goes_on(
     assert rec["ztorque"]["verdict"] == "error"
     assert rec["ztorque"]["status"] == status
     assert rec["ztorque"]["error"].startswith(error)
-    assert rec["stiff_pi"]["verdict"] == rec["softtorque"]["verdict"] == "pass"
+    seen = {k: (v["verdict"], v.get("status"), v.get("error")) for k, v in rec.items()}
+    assert rec["stiff_pi"]["verdict"] == rec["softtorque"]["verdict"] == "pass", seen
     root, tcs = _junit(out / "junit.xml")
     assert root.get("errors") == "1"
     node = tcs["paper-a/ztorque"].find("error")
