@@ -4,8 +4,9 @@
 period (once per time step with drive dynamics); its module docstring says what a step
 computes, this module only how.  Each step is two passes over the cells, in the order and
 with the floating-point operations of the array formulation it replaced, so the results
-are that formulation's to the bit.  Compiled with numba, cached on disk (``cache=True``:
-a warm start loads the machine code instead of compiling, docs/performance.md).
+are that formulation's to the bit.  Compiled with numba: ahead of time into an extension
+module a run loads without numba (:mod:`plant_emulator.compiled`), or just in time and
+cached on disk (``cache=True``) where that module cannot be built (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: Indices into the ``scalars`` array of :func:`advance`.
-DT, H_TOP, H_BHA, ZETA_TOP, I_TD, DAMPING, OMEGA_C = range(7)
+from plant_emulator.kernel_args import DAMPING, DT, H_BHA, H_TOP, I_TD, OMEGA_C, ZETA_TOP
 
 
 @njit(cache=True, inline="always")
@@ -79,7 +79,7 @@ def advance(
     scalars : ndarray
         ``dt``, the top drive's and the BHA's trapezoidal coupling per half step, the top
         impedance, the top drive's inertia, the implicit damping factor and ``omega_c``
-        (indices :data:`DT` …).
+        (indices in :mod:`plant_emulator.kernel_args`).
     junction_cells : ndarray of int64, shape (J, 2)
         Per junction: last cell above, first cell below.
     junction_coefficients : ndarray, shape (J, 4)

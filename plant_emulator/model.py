@@ -50,7 +50,8 @@ Numerics
   The output's ``tau_motor_nm`` is then the mean torque applied over the control period,
   ``tau_command_nm`` the command (docs/plant/drive-dynamics.md).
 
-The time steps run compiled, in :mod:`plant_emulator.kernel` (docs/performance.md).
+The time steps run compiled: :mod:`plant_emulator.kernel`, built ahead of time by
+:mod:`plant_emulator.compiled` (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -62,9 +63,9 @@ import numpy as np
 
 from bench.errors import ConfigError, InputError, SimulationError
 from bench.units import NS_PER_S
-from plant_emulator import kernel
+from plant_emulator import kernel_args
+from plant_emulator.compiled import advance_function
 from plant_emulator.drive import Drive
-from plant_emulator.kernel import friction_projection
 from plant_emulator.params import DriveParams, StringParams, junction_coefficients
 
 __all__ = [
@@ -74,7 +75,6 @@ __all__ = [
     "PlantOutput",
     "PlantState",
     "Profile",
-    "friction_projection",
     "junction_coefficients",
     "make_grid",
 ]
@@ -303,13 +303,13 @@ class DrillStringPlant:
         self._has_source = f is not None or string.damping_per_s > 0
         self._flags = (self._has_source, f is not None, len(self._face_weight) > 0)
         scalars = np.zeros(7)
-        scalars[kernel.DT] = self.dt_s
-        scalars[kernel.H_TOP] = self._h_top
-        scalars[kernel.H_BHA] = self._h_bha
-        scalars[kernel.ZETA_TOP] = self._zeta_top
-        scalars[kernel.I_TD] = string.top_drive_inertia_kgm2
-        scalars[kernel.DAMPING] = implicit_damping
-        scalars[kernel.OMEGA_C] = omega_c
+        scalars[kernel_args.DT] = self.dt_s
+        scalars[kernel_args.H_TOP] = self._h_top
+        scalars[kernel_args.H_BHA] = self._h_bha
+        scalars[kernel_args.ZETA_TOP] = self._zeta_top
+        scalars[kernel_args.I_TD] = string.top_drive_inertia_kgm2
+        scalars[kernel_args.DAMPING] = implicit_damping
+        scalars[kernel_args.OMEGA_C] = omega_c
         self._scalars = scalars
         self.drive = Drive(drive, self.dt_s) if drive is not None else None
         self.state = PlantState(
@@ -322,6 +322,7 @@ class DrillStringPlant:
             half_source=np.zeros(total),
         )
         # load the compiled kernel now (no time step), not in the first step of a run
+        self._kernel = advance_function()
         self._advance(0, 0.0)
 
     # ------------------------------------------------------------------ public API
@@ -438,7 +439,7 @@ class DrillStringPlant:
         whether the invariants stayed finite."""
         st = self.state
         has_source, friction, coupling = self._flags
-        w_td, w_dh, tau_td, finite = kernel.advance(
+        w_td, w_dh, tau_td, finite = self._kernel(
             st.alpha, st.beta, st.half_source, st.stuck, steps, torque_nm,
             st.omega_td_rad_s, st.omega_dh_rad_s, self._scalars, self._junction_cells,
             self._junction_coefficients, self._half_static_dw, self._half_kinetic_dw,

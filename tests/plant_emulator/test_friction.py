@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
-from plant_emulator.model import DrillStringPlant, friction_projection, junction_coefficients
+from plant_emulator.kernel import friction_projection
+from plant_emulator.model import DrillStringPlant, junction_coefficients
 from plant_emulator.params import NormalForceProfile
 from tests.plant_emulator.strings import two_sections, with_friction
 
