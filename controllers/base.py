@@ -16,7 +16,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 from bench.errors import ConfigError, InputError, SimulationError
 from controllers.reference import ReferenceSchedule
@@ -29,9 +29,11 @@ SURFACE = frozenset({"omega_td", "tau_td", "tau_motor"})
 TRUTH = SURFACE | frozenset({"omega_dh", "disturbance"})
 
 
-@dataclass(frozen=True, slots=True)
-class Measurement:
+class Measurement(NamedTuple):
     """What a controller may see at one control step (SI units).
+
+    A named tuple, not a dataclass: one is made every control step, and a frozen
+    dataclass costs three times as much to make (docs/performance.md).
 
     Parameters
     ----------
@@ -54,7 +56,8 @@ class Measurement:
     omega_dh_rad_s: float = math.nan
     disturbance_nm: float = math.nan
 
-    _FIELDS: ClassVar[dict[str, str]] = {
+    #: The short names of :meth:`require` and the fields they stand for.
+    _FIELDS = {  # noqa: RUF012 - a class constant, never changed (not a field: no annotation)
         "omega_td": "omega_td_rad_s",
         "tau_td": "tau_td_nm",
         "tau_motor": "tau_motor_nm",

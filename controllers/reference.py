@@ -166,7 +166,8 @@ class ReferenceSchedule:
 
     def values(self, t_s: np.ndarray) -> np.ndarray:
         """Vectorised :meth:`value` for an array of times, rad/s."""
-        return np.array([self.value(float(t)) for t in np.ravel(t_s)]).reshape(np.shape(t_s))
+        times = np.ravel(np.asarray(t_s, dtype=np.float64)).tolist()  # floats, not numpy scalars
+        return np.array([self.value(t) for t in times]).reshape(np.shape(t_s))
 
     def changes(self) -> list[tuple[float, float, float, float]]:
         """``(start_s, ramp_s, target_rad_s, delta_rad_s)`` per change, for the metrics."""

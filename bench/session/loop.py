@@ -287,12 +287,17 @@ class _Direct:
                 if step_hook is not None:
                     step_hook(k)
                 t = k * period
-                t_ns = k * period_ns
-                meas = measurement_from(out, truth) if wire is None else wire.measure(out, t_ns)
-                t0 = clock()
-                command = ctrl.step(meas, t)
-                compute_ns = clock() - t0
-                u = command if wire is None else wire.command(command, t_ns)
+                if wire is None:
+                    meas = measurement_from(out, truth)
+                    t0 = clock()
+                    u = command = ctrl.step(meas, t)
+                    compute_ns = clock() - t0
+                else:
+                    meas = wire.measure(out, k * period_ns)
+                    t0 = clock()
+                    command = ctrl.step(meas, t)
+                    compute_ns = clock() - t0
+                    u = wire.command(command, k * period_ns)
                 terms = ctrl.internals()
                 crow = ControllerRow(
                     k, t, meas.omega_td_rad_s, meas.tau_td_nm, meas.tau_motor_nm,
@@ -304,8 +309,11 @@ class _Direct:
                 )  # fmt: skip
                 if observer is not None:
                     observer(StepSample(prow, crow, terms, out, meas, plant))
-                table.plant(prow, profile_of(plant, k) if every and k % every == 0 else None)
-                table.controller(crow, terms)
+                if every and k % every == 0:
+                    table.plant(prow, profile_of(plant, k))
+                    table.controller(crow, terms)
+                else:
+                    table.step(prow, crow, terms)
                 out = plant.step(u, period)
                 k_out = k + 1
                 if progress is not None and k % progress_every == 0:

@@ -60,7 +60,8 @@ def stick_slip_times(
     """Times at which the bit stuck again after having turned (see module docstring)."""
     events = []
     armed = False
-    for t, w, r in zip(t_s, omega_dh_rpm, omega_ref_rpm, strict=True):
+    columns = (np.asarray(c, dtype=np.float64).tolist() for c in (t_s, omega_dh_rpm, omega_ref_rpm))
+    for t, w, r in zip(*columns, strict=True):  # floats, not numpy scalars: ~5x faster
         if w > STICK_ARMED_ABOVE_RPM:
             armed = True
         elif armed and w < STICK_BELOW_RPM and r > REFERENCE_ACTIVE_RPM:

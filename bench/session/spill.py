@@ -91,6 +91,25 @@ class SpilledColumns:
         if len(self._rows) >= self.block_steps:
             self._write_rows()
 
+    def put_many(
+        self, steps: Sequence[int], rows: Sequence[tuple], names: tuple[str, ...] | None = None
+    ) -> None:
+        """Rows ``steps``, in that order, all of one shape: :meth:`put` of each, in one call.
+
+        ``names`` says what the values of a row are (as a mapping's keys would); without
+        it, they are in :attr:`names` order, as a tuple given to :meth:`put`.
+        """
+        if not rows:
+            return
+        shape = names if names is not None else len(rows[0])
+        if shape != self._shape:
+            self._write_rows()
+            self._shape = shape
+        self._rows.extend(rows)
+        self._steps.extend(steps)
+        if len(self._rows) >= self.block_steps:
+            self._write_rows()
+
     def _write_rows(self) -> None:
         """The rows put since the last call, into their blocks, in the order put."""
         rows, steps, shape = self._rows, self._steps, self._shape

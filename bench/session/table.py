@@ -25,7 +25,7 @@ from bench.config import Scenario
 from bench.result import RunResult
 from bench.session.progress import Progress
 from bench.session.rows import ControllerRow, PlantRow, Profile
-from bench.session.spill import SpilledColumns
+from bench.session.spill import BLOCK_STEPS, SpilledColumns
 from bench.units import NS_PER_S
 from drivers.faults import IGNORED_KINDS
 
@@ -86,6 +86,9 @@ class StepTable:
         self.controller_rows = 0
         self._controller_done = 0
         self._reference = scenario.reference.value
+        #: Rows :meth:`step` has not put into the columns yet, and their terms' names.
+        self._step_rows: list[tuple] = []
+        self._step_names: tuple[str, ...] = ()
 
     # ------------------------------------------------------------------ feed
     def plant(self, row: PlantRow, profile: Profile | None = None) -> None:
@@ -94,6 +97,7 @@ class StepTable:
         Its ``tau_motor_meas_nm`` is the torque applied over the row before: that row is
         complete now, and its truth is recorded.
         """
+        self._put_steps()
         k = row.step
         self._settle(k, row.tau_motor_meas_nm)
         self._plant.put(k, row)
@@ -107,11 +111,13 @@ class StepTable:
     def plant_end(self, step: int, tau_motor_nm: float) -> None:
         """The plant's output after its last step: at t_step, with ``tau_motor_nm`` the
         torque it applied over the step before (which completes the last row)."""
+        self._put_steps()
         self._settle(step, tau_motor_nm)
 
     def flush(self) -> None:
         """Record the last row's truth if the plant never reported its applied torque (the
         run stopped first): the command stands in for it, as in :meth:`result`."""
+        self._put_steps()
         row = self._pending
         if row is not None:
             self._pending = None
@@ -147,6 +153,7 @@ class StepTable:
 
     def controller(self, row: ControllerRow, terms: Mapping[str, float]) -> None:
         """Add the law's row of step k and its internal terms."""
+        self._put_steps()
         k = row.step
         if k < 0:
             return
@@ -167,6 +174,56 @@ class StepTable:
         sim_ns = k * self.period_ns
         rec.internals(sim_ns, k, terms, row.compute_ns, recv_ns=row.received_ns)
         rec.controller_io(sim_ns, ControllerIO(*row[:8]), recv_ns=row.received_ns)
+
+    def step(self, plant: PlantRow, controller: ControllerRow, terms: Mapping[str, float]) -> None:
+        """Step k's rows as the bus-less loop has them, both at once and in step order:
+        :meth:`plant` of ``plant`` then :meth:`controller` of ``controller`` and ``terms``.
+
+        Without a recorder the values wait in one list, a plain tuple of numbers per step,
+        and go into the columns a block at a time (or when the table is next fed or read):
+        one append a step instead of four column writes, and nothing the garbage collector
+        has to walk again.  It runs every control step, and the loop's overhead counts
+        against the law's own time (docs/performance.md).  ``terms``' values are taken now.
+        """
+        if self.recorder is not None:
+            self.plant(plant)
+            self.controller(controller, terms)
+            return
+        names = tuple(terms)
+        if names != self._step_names:
+            self._put_steps()
+            self._step_names = names
+        # plant's fields, then compute_ns, then the terms' values
+        self._step_rows.append((*plant, controller.compute_ns, *terms.values()))
+        k = plant.step
+        self.latest = plant
+        self.plant_rows += 1
+        self.controller_rows += 1
+        self._plant_done = max(self._plant_done, k + 1)
+        self._controller_done = max(self._controller_done, k + 1)
+        if len(self._step_rows) >= BLOCK_STEPS:
+            self._put_steps()
+
+    def _put_steps(self) -> None:
+        """The values :meth:`step` keeps, into the columns (what :meth:`plant` and
+        :meth:`controller` would have put, row by row)."""
+        rows = self._step_rows
+        if not rows:
+            return
+        self._step_rows = []
+        n = len(PlantRow._fields)
+        steps = [r[0] for r in rows]
+        # the torque applied over each row is the next row's measured motor torque
+        motor = PlantRow._fields.index("tau_motor_meas_nm")
+        pending = self._pending
+        if pending is not None and pending.step < steps[0]:
+            self._applied.put(pending.step, (rows[0][motor],))
+        self._applied.put_many(steps[:-1], [(r[motor],) for r in rows[1:]])
+        self._pending = PlantRow._make(rows[-1][:n])
+        self._plant.put_many(steps, [r[:n] for r in rows])
+        self._compute.put_many(steps, [(r[n],) for r in rows], ("compute_ns",))
+        if self._step_names:
+            self._internals.put_many(steps, [r[n + 1 :] for r in rows], self._step_names)
 
     # ------------------------------------------------------------------ read
     @property
@@ -205,6 +262,7 @@ class StepTable:
         torque applied over step k is the next measurement's ``tau_motor`` and the command
         the law's answer, so the last step, with no next one, is left out.
         """
+        self._put_steps()
         sc = self.scenario
         if self.plant_rows:
             steps, cols = self._plant.read()
