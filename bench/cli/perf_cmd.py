@@ -26,13 +26,14 @@ BENCHMARKS: dict[str, str] = {
     "can-load": "bench.perf.can:bus_load_rows",
     "recording": "bench.perf.recording:run",
     "run": "bench.perf.run:run",
+    "realtime": "bench.perf.realtime:run",
     "review": "bench.perf.review:run",
     "replay": "bench.perf.review:replay_rows",
     "campaign": "bench.perf.campaign:run",
     "memory": "bench.perf.memory:run",
 }
 #: Run only when named (minutes long).
-ON_REQUEST = ("memory",)
+ON_REQUEST = ("memory", "realtime")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -76,20 +76,21 @@ def _outputs(plant: DrillStringPlant, period_s: float, steps: int) -> np.ndarray
     return np.concatenate([np.ravel(rows), st.alpha, st.beta, st.half_source, st.stuck])
 
 
-def _plants():
-    for name in builtin_names():
-        sc = load_scenario(name)
-        yield name, (lambda sc=sc: build_plant(sc)), sc.control_period_s
-    c = load_scenario("paper-c")
-    drive = DriveParams(c.torque_limit_nm, 0.02, 0.0, 0.0)
-    yield "paper-c, drive", lambda: DrillStringPlant(c.string, 0.01, 300, drive=drive), 0.01
+def _plant(name: str) -> tuple[DrillStringPlant, float]:
+    """A built-in scenario's plant, or paper-c's string with the drive's dynamics on."""
+    if name == "paper-c, drive":
+        c = load_scenario("paper-c")
+        drive = DriveParams(c.torque_limit_nm, 0.02, 0.0, 0.0)
+        return DrillStringPlant(c.string, 0.01, 300, drive=drive), 0.01
+    sc = load_scenario(name)
+    return build_plant(sc), sc.control_period_s
 
 
-@pytest.mark.parametrize(("name", "make", "period_s"), list(_plants()), ids=str)
-def test_ahead_of_time_and_just_in_time_give_the_same_bits(name, make, period_s):
-    ahead = make()
+@pytest.mark.parametrize("name", [*builtin_names(), "paper-c, drive"])
+def test_ahead_of_time_and_just_in_time_give_the_same_bits(name):
+    ahead, period_s = _plant(name)
     assert ahead._kernel is not kernel.advance  # the module was built here
-    jit = make()
+    jit, _ = _plant(name)
     jit._kernel = kernel.advance
     np.testing.assert_array_equal(_outputs(ahead, period_s, 400), _outputs(jit, period_s, 400))
 

@@ -1,0 +1,77 @@
+"""``drillbench perf realtime``: the HIL loop on the realtime clock at 1 kHz and at 100 Hz.
+
+``paper-c`` over the ``remote`` bus (the bench's loopback relay), plant, controller and
+orchestrator as in ``drillbench run --clock realtime``; a minute each (``--quick``: 5 s).
+Per case, from the plant's schedule (:class:`drivers.clocks.Schedule`):
+
+* ``lateness_p50_us`` / ``p99`` / ``max``: how late the plant woke up for its deadlines;
+* ``overruns``: deadlines it skipped (woken up more than a period late), and
+  ``overruns_per_min``; ``late_over_1ms``: whether any wake-up was more than 1 ms late;
+* ``watchdog_trips``: commands that stayed away for the watchdog's time (100 ms);
+* ``faults``: frame faults the nodes counted (late or unmatched measurements), and the
+  run's ``status`` (``disturbed`` when they count against the run);
+* ``plant_cpu_us_per_tick``: the plant process's CPU time per wake-up.
+
+Targets (issue 17, on a quiet machine): at 1 kHz, lateness p99 ≤ 100 µs and no wake-up
+more than 1 ms late over 60 s.  docs/performance.md says what bounds them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from bench.config import load_scenario
+from bench.session.options import RunOptions
+from bench.session.orchestrator import run_scenario
+
+#: (case, control period in ms, recording).
+CASES = (
+    ("1 kHz, recording off", 1.0, False),
+    ("1 kHz, MCAP", 1.0, True),
+    ("100 Hz, MCAP", 10.0, True),
+)
+
+
+def realtime_row(case: str, period_ms: float, record: bool, sim_s: float, folder: Path) -> dict:
+    """One realtime run of ``paper-c`` at ``period_ms`` for ``sim_s`` s, as a table row."""
+    scenario = load_scenario("paper-c", [("control_period_s", period_ms / 1e3)])
+    options = RunOptions(
+        bus="remote", clock="realtime", duration_s=sim_s, out_dir=folder, record=record
+    )
+    outcome = run_scenario(scenario, options)
+    rt: dict[str, Any] = outcome.metrics.get("realtime", {})
+    bus = outcome.metrics.get("bus", {})
+    ticks = int(rt.get("ticks", 0))
+    wall_s = float(rt.get("plant_wall_s", math.nan))
+    overruns = int(rt.get("overruns", 0))
+    lateness_max = float(rt.get("jitter_max_us", math.nan))
+    return {
+        "case": case,
+        "sim_s": sim_s,
+        "ticks": ticks,
+        "lateness_p50_us": float(rt.get("jitter_p50_us", math.nan)),
+        "lateness_p99_us": float(rt.get("jitter_p99_us", math.nan)),
+        "lateness_max_us": lateness_max,
+        "late_over_1ms": bool(lateness_max > 1000.0),
+        "overruns": overruns,
+        "overruns_per_min": 60.0 * overruns / wall_s if wall_s > 0 else math.nan,
+        "watchdog_trips": int(rt.get("watchdog_trips", 0)),
+        "faults": int(bus.get("faults_plant", 0)) + int(bus.get("faults_controller", 0)),
+        "status": outcome.status,
+        "plant_cpu_us_per_tick": 1e6 * float(rt.get("plant_cpu_s", math.nan)) / max(ticks, 1),
+        "priority": rt.get("priority") or "normal",
+    }
+
+
+def run(args: argparse.Namespace) -> list[dict]:
+    """Rows: each of :data:`CASES` for a minute (5 s with ``--quick``)."""
+    sim_s = 5.0 if getattr(args, "quick", False) else 60.0
+    with tempfile.TemporaryDirectory(prefix="drillbench-perf-realtime-") as tmp:
+        return [
+            realtime_row(case, period_ms, record, sim_s, Path(tmp) / f"case-{i}")
+            for i, (case, period_ms, record) in enumerate(CASES)
+        ]

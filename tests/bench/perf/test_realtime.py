@@ -1,0 +1,27 @@
+"""``drillbench perf realtime``: it runs the 1 kHz and 100 Hz cases and reports their
+schedule (figures are benchmarks, not asserted: only that they are there and consistent)."""
+
+from __future__ import annotations
+
+import json
+
+from bench.cli.main import main
+from bench.perf.realtime import CASES
+
+
+def test_perf_realtime_reports_every_case_through_the_command_line(tmp_path, capsys):
+    out = tmp_path / "perf.json"
+    assert main(["perf", "realtime", "--quick", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["realtime"]
+    assert [r["case"] for r in rows] == [c[0] for c in CASES]
+    for row, (_, period_ms, _) in zip(rows, CASES, strict=True):
+        expected = row["sim_s"] * 1000.0 / period_ms  # deadlines in the run
+        # every deadline is either woken up for or counted as skipped
+        assert 0.9 * expected <= row["ticks"] + row["overruns"] <= expected + 2, row
+        assert 0.0 <= row["lateness_p50_us"] <= row["lateness_p99_us"] <= row["lateness_max_us"]
+        assert row["late_over_1ms"] == (row["lateness_max_us"] > 1000.0)
+        assert row["overruns_per_min"] >= 0.0
+        assert (row["overruns_per_min"] > 0) == (row["overruns"] > 0)
+        assert row["plant_cpu_us_per_tick"] > 0.0
+        assert row["status"] in ("completed", "disturbed")
+    assert "1 kHz, recording off" in capsys.readouterr().out
