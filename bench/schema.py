@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 import types
 import typing
@@ -43,13 +44,18 @@ def choices(names: Iterable[str], given: str | None = None, limit: int = 100) ->
     return ", ".join(out)
 
 
+@functools.cache  # a class's hints do not change; evaluating them costs ~1 ms a law
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
 def parse_params(cls: type, values: Mapping[str, Any], where: str = "controller") -> Any:
     """Build the frozen parameter dataclass ``cls`` from a mapping.
 
     Unknown keys and values of the wrong type raise :class:`ConfigError` naming the key.
     Integers are accepted where floats are expected; booleans are never numbers.
     """
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(str(k) for k in set(values) - known)
     if unknown:
