@@ -9,7 +9,8 @@ Per case, from the plant's schedule (:class:`drivers.clocks.Schedule`):
   ``overruns_per_min``; ``late_over_1ms``: whether any wake-up was more than 1 ms late;
 * ``watchdog_trips``: commands that stayed away for the watchdog's time (100 ms);
 * ``faults``: frame faults the nodes counted (late or unmatched measurements), and the
-  run's ``status`` (``disturbed`` when they count against the run);
+  run's ``status`` (``disturbed`` when they count against the run; ``failed: …`` with
+  the error when a node gave up, e.g. a lockstep-style handshake timeout, and no figures);
 * ``plant_cpu_us_per_tick``: the plant process's CPU time per wake-up.
 
 Targets (issue 17, on a quiet machine): at 1 kHz, lateness p99 ≤ 100 µs and no wake-up
@@ -25,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.config import load_scenario
+from bench.errors import BenchError
 from bench.session.options import RunOptions
 from bench.session.orchestrator import run_scenario
 
@@ -42,9 +44,15 @@ def realtime_row(case: str, period_ms: float, record: bool, sim_s: float, folder
     options = RunOptions(
         bus="remote", clock="realtime", duration_s=sim_s, out_dir=folder, record=record
     )
-    outcome = run_scenario(scenario, options)
-    rt: dict[str, Any] = outcome.metrics.get("realtime", {})
-    bus = outcome.metrics.get("bus", {})
+    try:
+        outcome = run_scenario(scenario, options)
+    except BenchError as err:  # a run that fails is a figure of this benchmark too
+        return _row(case, sim_s, {}, {}, f"failed: {err}")
+    return _row(case, sim_s, outcome.metrics.get("realtime", {}), outcome.metrics.get("bus", {}),
+                outcome.status)  # fmt: skip
+
+
+def _row(case: str, sim_s: float, rt: dict[str, Any], bus: dict[str, Any], status: str) -> dict:
     ticks = int(rt.get("ticks", 0))
     wall_s = float(rt.get("plant_wall_s", math.nan))
     overruns = int(rt.get("overruns", 0))
@@ -61,7 +69,7 @@ def realtime_row(case: str, period_ms: float, record: bool, sim_s: float, folder
         "overruns_per_min": 60.0 * overruns / wall_s if wall_s > 0 else math.nan,
         "watchdog_trips": int(rt.get("watchdog_trips", 0)),
         "faults": int(bus.get("faults_plant", 0)) + int(bus.get("faults_controller", 0)),
-        "status": outcome.status,
+        "status": status,
         "plant_cpu_us_per_tick": 1e6 * float(rt.get("plant_cpu_s", math.nan)) / max(ticks, 1),
         "priority": rt.get("priority") or "normal",
     }

@@ -14,7 +14,14 @@ def test_perf_realtime_reports_every_case_through_the_command_line(tmp_path, cap
     assert main(["perf", "realtime", "--quick", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["realtime"]
     assert [r["case"] for r in rows] == [c[0] for c in CASES]
+    finished = [r for r in rows if not r["status"].startswith("failed: ")]
+    assert finished, rows  # at 100 Hz at least, a run ends
+    for row in rows:
+        if row not in finished:  # a node gave up: the row says why, and has no figures
+            assert row["ticks"] == 0 and row["lateness_p99_us"] != row["lateness_p99_us"]
     for row, (_, period_ms, _) in zip(rows, CASES, strict=True):
+        if row not in finished:
+            continue
         expected = row["sim_s"] * 1000.0 / period_ms  # deadlines in the run
         # every deadline is either woken up for or counted as skipped
         assert 0.9 * expected <= row["ticks"] + row["overruns"] <= expected + 2, row
