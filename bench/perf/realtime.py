@@ -5,8 +5,10 @@ orchestrator as in ``drillbench run --clock realtime``; a minute each (``--quick
 Per case, from the plant's schedule (:class:`drivers.clocks.Schedule`):
 
 * ``lateness_p50_us`` / ``p99`` / ``max``: how late the plant woke up for its deadlines;
-* ``overruns``: deadlines it skipped (woken up more than a period late), and
-  ``overruns_per_min``; ``late_over_1ms``: whether any wake-up was more than 1 ms late;
+* ``overruns``: deadlines it skipped (woken up more than a period late: the lateness
+  after one is taken from the latest deadline, so it stays under a period), and
+  ``overruns_per_min``; ``late_over_1ms``: whether any wake-up was more than 1 ms late
+  (at 1 kHz, any overrun);
 * ``watchdog_trips``: commands that stayed away for the watchdog's time (100 ms);
 * ``faults``: frame faults the nodes counted (late or unmatched measurements), and the
   run's ``status`` (``disturbed`` when they count against the run; ``failed: …`` with
@@ -47,12 +49,15 @@ def realtime_row(case: str, period_ms: float, record: bool, sim_s: float, folder
     try:
         outcome = run_scenario(scenario, options)
     except BenchError as err:  # a run that fails is a figure of this benchmark too
-        return _row(case, sim_s, {}, {}, f"failed: {err}")
-    return _row(case, sim_s, outcome.metrics.get("realtime", {}), outcome.metrics.get("bus", {}),
+        return _row(case, period_ms, sim_s, {}, {}, f"failed: {err}")
+    metrics = outcome.metrics
+    return _row(case, period_ms, sim_s, metrics.get("realtime", {}), metrics.get("bus", {}),
                 outcome.status)  # fmt: skip
 
 
-def _row(case: str, sim_s: float, rt: dict[str, Any], bus: dict[str, Any], status: str) -> dict:
+def _row(
+    case: str, period_ms: float, sim_s: float, rt: dict[str, Any], bus: dict[str, Any], status: str
+) -> dict:
     ticks = int(rt.get("ticks", 0))
     wall_s = float(rt.get("plant_wall_s", math.nan))
     overruns = int(rt.get("overruns", 0))
@@ -64,7 +69,7 @@ def _row(case: str, sim_s: float, rt: dict[str, Any], bus: dict[str, Any], statu
         "lateness_p50_us": float(rt.get("jitter_p50_us", math.nan)),
         "lateness_p99_us": float(rt.get("jitter_p99_us", math.nan)),
         "lateness_max_us": lateness_max,
-        "late_over_1ms": bool(lateness_max > 1000.0),
+        "late_over_1ms": bool(lateness_max > 1000.0 or (overruns > 0 and period_ms <= 1.0)),
         "overruns": overruns,
         "overruns_per_min": 60.0 * overruns / wall_s if wall_s > 0 else math.nan,
         "watchdog_trips": int(rt.get("watchdog_trips", 0)),

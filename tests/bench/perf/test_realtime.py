@@ -26,7 +26,9 @@ def test_perf_realtime_reports_every_case_through_the_command_line(tmp_path, cap
         # every deadline is either woken up for or counted as skipped
         assert 0.9 * expected <= row["ticks"] + row["overruns"] <= expected + 2, row
         assert 0.0 <= row["lateness_p50_us"] <= row["lateness_p99_us"] <= row["lateness_max_us"]
-        assert row["late_over_1ms"] == (row["lateness_max_us"] > 1000.0)
+        # an overrun at 1 kHz is a wake-up at least 1 ms late
+        late = row["lateness_max_us"] > 1000.0 or (row["overruns"] > 0 and period_ms <= 1.0)
+        assert row["late_over_1ms"] == late
         assert row["overruns_per_min"] >= 0.0
         assert (row["overruns_per_min"] > 0) == (row["overruns"] > 0)
         assert row["plant_cpu_us_per_tick"] > 0.0
