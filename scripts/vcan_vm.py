@@ -299,8 +299,8 @@ def build_initramfs(kernel: Kernel, busybox: Path, modules: list[Path], cache: P
     return out
 
 
-#: The plant's numba kernel compiled for a generic x86-64 (the guest's emulated CPU is not
-#: the host's, so the host's own cache never matches inside the VM).
+#: The plant's kernel built for a generic x86-64 (the ahead-of-time module is generic; the
+#: just-in-time fallback's cache is tuned to the host's CPU and never matches the guest's).
 NUMBA_GUEST_ENV = {"NUMBA_CPU_NAME": "generic"}
 
 #: What the warm-up runs: one short paper-a step loop compiles every kernel the tests call.
@@ -312,10 +312,10 @@ _WARM_NUMBA = (
 
 
 def warm_numba_cache(python: str, cache_dir: Path, timeout_s: float) -> str:
-    """Compile the plant's kernel on the host into ``cache_dir`` for the guest to load.
+    """Build the plant's kernel on the host into ``cache_dir`` for the guest to load.
 
-    Compiling it under emulation costs about a minute (a few seconds natively) and would
-    happen again in every fresh VM; loading it costs a fraction.  Returns what happened, in
+    Building it under emulation costs minutes (seconds natively) and would happen again in
+    every fresh VM; loading it costs a fraction.  Returns what happened, in
     a few words: a failed warm-up only costs the guest that minute, so it is not an error.
     """
     cache_dir.mkdir(parents=True, exist_ok=True)
