@@ -73,6 +73,7 @@ def test_frames_replay_in_order_and_never_early_on_the_loopback_bus(logs):
     frames = recorded_frames(open_log(logs["bus"])).window(0.0, 1.2)
     assert len(frames) > 300
     sent = [(m.arbitration_id, bytes(m.data), m.dlc) for m in frames.messages]
+    before_s = time.time()  # the relay stamps frames with this clock
     stats, _notice, got = _play_on_loopback(frames)
     assert [(m.arbitration_id, bytes(m.data), m.dlc) for m in got] == sent
     assert stats.frames == len(frames) and stats.loops == 1 and not stats.interrupted
@@ -80,7 +81,10 @@ def test_frames_replay_in_order_and_never_early_on_the_loopback_bus(logs):
     assert stats.wall_s >= span_s - 1e-3  # an absolute schedule: the span, not less
     stamps = np.array([m.timestamp for m in got])  # the relay's, as each frame passed
     assert np.all(np.diff(stamps) >= 0)
-    assert stamps[-1] - stamps[0] >= span_s - 2e-3  # no frame was sent ahead of its time
+    # No frame was sent ahead of its time: the last is due a span after the first went,
+    # which was after this (a relay late on the first frame shortens the stamps' own span:
+    # 1.1877 s for 1.19 at load 9).
+    assert stamps[-1] - before_s >= span_s - 1e-3
     assert stats.lateness_p50_us >= 0.0
 
 
