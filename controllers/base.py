@@ -35,7 +35,7 @@ class Measurement(NamedTuple):
     A named tuple, not a dataclass: one is made every control step, and a frozen
     dataclass costs three times as much to make (docs/performance.md).
 
-    Parameters
+    Attributes
     ----------
     omega_td_rad_s : float
         Top-drive speed, rad/s.
