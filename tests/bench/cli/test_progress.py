@@ -87,7 +87,9 @@ def test_the_interval_comes_from_the_environment():
 
 
 # ----------------------------------------------------------------------------- the commands
-FAST = {"DRILLBENCH_PROGRESS_S": "0.5"}
+#: A line every 50 ms: a 60 s simulate takes well under a second on a quiet machine now.
+INTERVAL_S = 0.05
+FAST = {"DRILLBENCH_PROGRESS_S": str(INTERVAL_S)}
 PERCENT = re.compile(r"^\S+: +\d+\.\d% ")
 
 
@@ -99,7 +101,7 @@ def _check(cli, prefix: str, wall_s_max: float) -> list[str]:
     assert cli.proc.returncode == 0, cli.err_text
     lines = _progress_lines(cli.err_text, prefix)
     assert lines, cli.err_text
-    assert len(lines) <= wall_s_max / 0.5 + 2, lines  # never a flood
+    assert len(lines) <= wall_s_max / INTERVAL_S + 2, lines  # never a flood
     assert "\r" not in cli.err_text and "\x1b[" not in cli.err_text
     return lines
 

@@ -113,9 +113,12 @@ def test_a_second_commander_is_seen_by_both_ends_and_tolerated_on_request(tmp_pa
     assert "(tolerated: --tolerate-disturbance)" in report["tail"][-1]
     found = metrics["disturbances"]
     assert metrics["status"] == "disturbed" == log["metadata"]["drillbench.result"]["status"]
-    # the controller sees its own id from someone else, the plant two commands for a step
-    assert found["controller"]["impostor"] > 0 and found["plant"]["conflict"] > 0
-    assert set(found) == {"plant", "controller"}
+    # the controller sees its own id from someone else; the plant two commands for a step
+    # when the second one comes before it steps on (after, it is stale: a race the faster
+    # plant now often wins, so it is not asked)
+    assert found["controller"]["impostor"] > 0
+    assert set(found) <= {"plant", "controller"}
+    assert set(found.get("plant", {})) <= {"conflict"}
 
 
 def test_on_the_relay_a_foreign_stop_is_refused_and_still_reported(tmp_path):
