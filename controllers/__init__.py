@@ -12,7 +12,7 @@ Nothing is imported until a law is asked for; the entry points are read when a n
 not a built-in, or when :func:`names` lists them.  A class from a plugin must keep the
 contract of :class:`controllers.base.Controller` (docs/background/controllers.md);
 :func:`origin` says where a name's law comes from, so a log can record it and a replay
-find the same law again (docs/howto/own-controller.md).
+find the same law again (docs/howto/controller.md).
 """
 
 from __future__ import annotations

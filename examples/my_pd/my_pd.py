@@ -6,7 +6,7 @@ With ``g = 1`` the measured pipe torque (the string's load on the top drive) is 
 straight to the motor, so the top drive sees ``I_TD · dω_TD/dt = k_p · e``: it follows the
 reference with the time constant ``I_TD / k_p`` and no integrator, hence nothing to wind
 up.  It needs only surface measurements.  How to write, test and run such a law:
-docs/howto/own-controller.md.
+docs/howto/controller.md.
 """
 
 from __future__ import annotations

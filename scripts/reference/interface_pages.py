@@ -8,6 +8,7 @@ from typing import Any
 
 import cantools
 
+from bench.cli.console import PROGRESS_ENV, PROGRESS_LINES_S
 from bench.cli.main import build_parser
 from bench.recording import mcap_schema
 from bench.recording.foxglove_log import FoxgloveLogSchema
@@ -113,6 +114,9 @@ def render_cli() -> str:
             "says (both are read from the same parser). Exit codes: 0 success, 1 a run or a "
             "case failed, 2 bad usage or bad input (one line naming the file and the key, "
             "never a traceback), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).\n\n"
+            "Progress goes to stderr: a status line on a terminal; elsewhere (CI, `2>file`) a "
+            f"plain line every {PROGRESS_LINES_S:g} s, or every `{PROGRESS_ENV}` seconds when "
+            "that variable is set (`0`: none). `--quiet` turns both off.\n\n"
         ),
         table(
             ("command", "what it does"),

@@ -1,7 +1,7 @@
 """The contract every registered controller keeps (parametrised over controllers.names()).
 
 Installed plugins are registered names, so they are in; a law named ``module:Class`` is
-added with ``DRILLBENCH_CONTRACT_LAWS=module:Class[,…]`` (docs/howto/own-controller.md).
+added with ``DRILLBENCH_CONTRACT_LAWS=module:Class[,…]`` (docs/howto/controller.md).
 """
 
 from __future__ import annotations

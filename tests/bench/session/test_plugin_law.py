@@ -1,5 +1,5 @@
 """A plugin law end to end through the command line: simulate, run, replay, campaign, and
-the contract suite, as a user outside drillbench runs them (docs/howto/own-controller.md).
+the contract suite, as a user outside drillbench runs them (docs/howto/controller.md).
 
 The ``module:Class`` path puts ``examples/my_pd`` on ``PYTHONPATH``; the entry-point path
 writes a dist-info for the example into a site folder on ``PYTHONPATH`` (what ``pip install
