@@ -120,3 +120,40 @@ def test_files_stay_readable(name):
         assert lines > MAX_LINES, f"{rel} is back under {MAX_LINES} lines: drop it from LONG_FILES"
         return
     assert lines <= MAX_LINES, f"{rel}: {lines} lines (split it, or say why in LONG_FILES)"
+
+
+def _room_rows() -> dict[str, str]:
+    """docs/architecture.md's rooms table: room folder → what its row names."""
+    rows = {}
+    for line in (REPO / "docs" / "architecture.md").read_text().splitlines():
+        cells = [c.strip() for c in line.split("|")]
+        room = cells[1] if len(cells) > 3 else ""
+        if room == "`bench/` (top)" or (room.startswith("`") and room.endswith("/`")):
+            rows[cells[1].split("`")[1]] = cells[2]
+    return rows
+
+
+def test_the_architecture_page_names_every_module_in_its_room():
+    """A newcomer finds every file in its room's row (``bench/cli`` names its ``*_cmd.py``
+    and ``bench/perf`` its benchmarks by rule, not one by one)."""
+    rows = _room_rows()
+    assert {"bench/", "bench/session/", "controllers/", "drivers/"} <= set(rows)
+    missing = []
+    for path in MODULES.values():
+        rel = path.relative_to(REPO).as_posix()
+        if (
+            path.name in ("__init__.py", "__main__.py")
+            or rel.startswith("bench/perf/")
+            or (rel.startswith("bench/cli/") and path.name.endswith("_cmd.py"))
+        ):
+            continue
+        room = max((r for r in rows if rel.startswith(r)), key=len)
+        if f"{path.name}`" not in rows[room]:
+            missing.append(f"{rel} (room {room})")
+    assert not missing, "not named in docs/architecture.md: " + ", ".join(sorted(missing))
+
+
+def test_the_architecture_page_says_why_each_long_file_is_long():
+    page = (REPO / "docs" / "architecture.md").read_text()
+    section = page.split("## Long files", 1)[-1]
+    assert all(f"`{rel}`" in section for rel in LONG_FILES), sorted(LONG_FILES)

@@ -1,0 +1,158 @@
+"""The controller role on the realtime clock (drivers/controller_role.py): each measurement
+placed on its own step by the wall clock and the CRC over it, whatever the scheduler did."""
+
+from __future__ import annotations
+
+import uuid
+
+import can
+import pytest
+
+from drivers.codec import Codec
+from drivers.controller_role import ControllerConfig, ControllerRole
+from drivers.port import Port
+from drivers.runtime import NodeState
+from tests.drivers.fake_nodes import LAWS
+
+PERIOD = 0.01
+CODEC = Codec()
+
+
+def test_realtime_measurements_that_queued_behind_a_stall_keep_their_steps():
+    """The controller was descheduled for 40 periods: the measurements of the 20 steps after
+    its last one arrive when its wall-clock estimate has run 40 steps ahead.  Each is its
+    own step (the CRC over it says which), none is a CRC fault; a frame of another run
+    still is one."""
+    bus = can.Bus(interface="virtual", channel=f"stall-{uuid.uuid4().hex[:8]}")
+    try:
+        port = Port(bus, CODEC, node="controller")
+        role = ControllerRole(
+            port, LAWS["ramp"], ControllerConfig(period_s=PERIOD, clock="realtime")
+        )
+        period_ns = int(PERIOD * 1e9)
+        role.k, role._last_rx_ns = 100, 0
+        values = {"omega_td": 0.0, "tau_td": 0.0, "tau_motor": 0.0, "running": 1,
+                  "watchdog_tripped": 0, "clamped": 0, "cmd_fault": 0}  # fmt: skip
+        seen = []
+        for step in range(101, 121):
+            data = CODEC.encode("PLANT_MEAS", {**values, "seq": step % 16}, step=step)
+            frame = CODEC.decode(CODEC.frame_id("PLANT_MEAS"), data)
+            seen.append(role._resolve(frame, 40 * period_ns))
+            role.k = step
+        assert seen == list(range(101, 121))
+        assert port.faults.as_dict() == {}
+        other = Codec(run_id=CODEC.run_id + 1)
+        data = other.encode("PLANT_MEAS", {**values, "seq": 121 % 16}, step=121)
+        frame = CODEC.decode(CODEC.frame_id("PLANT_MEAS"), data)
+        assert role._resolve(frame, 41 * period_ns) is None
+        assert port.faults.as_dict().get("crc") == 1
+    finally:
+        bus.shutdown()
+
+
+MEAS_VALUES = {"omega_td": 0.0, "tau_td": 0.0, "tau_motor": 0.0, "running": 1,
+               "watchdog_tripped": 0, "clamped": 0, "cmd_fault": 0}  # fmt: skip
+PERIOD_NS = int(PERIOD * 1e9)
+
+
+def _measurement(step, codec=CODEC, **values):
+    """PLANT_MEAS of ``step`` as ``codec``'s plant sends it, decoded by this run's codec."""
+    data = codec.encode("PLANT_MEAS", {**MEAS_VALUES, **values, "seq": step % 16}, step=step)
+    return CODEC.decode(CODEC.frame_id("PLANT_MEAS"), data)
+
+
+def _plant_heartbeat(step, alive=0):
+    values = {"state": int(NodeState.RUNNING), "alive": alive, "clock": 1, "faults": 0,
+              "step": step}  # fmt: skip
+    return CODEC.decode(CODEC.frame_id("HEARTBEAT_PLANT"), CODEC.encode("HEARTBEAT_PLANT", values))
+
+
+@pytest.fixture
+def realtime_controller():
+    """A realtime controller role and the steps it answered, driven frame by frame."""
+    bus = can.Bus(interface="virtual", channel=f"rt-ctrl-{uuid.uuid4().hex[:8]}")
+    answered = []
+    port = Port(bus, CODEC, node="controller")
+    role = ControllerRole(
+        port,
+        LAWS["ramp"],
+        ControllerConfig(period_s=PERIOD, clock="realtime"),
+        lambda m, u: answered.append(m.step),
+    )
+    yield role, answered
+    bus.shutdown()
+
+
+def test_realtime_measurements_after_a_plant_stall_keep_their_steps(realtime_controller):
+    """Seen under load: the plant, descheduled at step 15 (its watchdog tripped), sent
+    step 25 next, and the controller, itself behind, read both within a period.  By its
+    wall clock step 25 (seq 9) was step 9, in the past: steps 25-29 were counted stale,
+    31 a conflict with 15, and every one after a CRC fault (the run called disturbed).
+    Frames come in the order the plant sent them: each is the step after the last one
+    with its seq whose CRC matches.  Another run's frame still fails the CRC."""
+    role, answered = realtime_controller
+    for step in range(16):
+        role.handle(_measurement(step), step * PERIOD_NS)
+    late = [*range(25, 30), *range(31, 41)]  # 30 skipped too: a second, shorter stall
+    for i, step in enumerate(late):
+        role.handle(_measurement(step), 15 * PERIOD_NS + (i + 1) * PERIOD_NS // 10)
+    assert answered == [*range(16), *late]
+    assert role.port.faults.as_dict() == {}
+    role.handle(_measurement(41, Codec(run_id=CODEC.run_id + 1)), 17 * PERIOD_NS)
+    assert role.port.faults.as_dict() == {"crc": 1} and answered[-1] == 40
+
+
+def test_realtime_first_measurement_is_never_taken_for_another_wrap(realtime_controller):
+    """CRC-8 is affine in the step it covers: two steps whose difference it cannot see
+    match for every payload (the first pair a wrap apart is 16368 and 16384).  The
+    controller read the plant's heartbeat just before such a pair, was descheduled 12
+    periods and read the measurements queued behind it (then each as it came): by its
+    wall clock the first is the later step of the pair.  Taken for it, the frames after it
+    were stale, a conflict and CRC faults.  A frame whose CRC matches two plausible steps
+    stays unanswered (not a fault); each frame after that is its own step."""
+    role, answered = realtime_controller
+    j = next(j for j in range(1 << 16) if CODEC.step_matches(_measurement(j), j + 16))
+    role.handle(_plant_heartbeat(j - 1), 0)
+    sent = list(range(j, j + 400))
+    for i, step in enumerate(sent):
+        now = max(12 * PERIOD_NS + i * PERIOD_NS // 10, i * PERIOD_NS)
+        role.handle(_measurement(step), now)
+        if step % 10 == 0:  # the plant's heartbeat follows its measurement
+            role.handle(_plant_heartbeat(step, alive=step // 10 % 16), now)
+    assert answered and answered == sent[sent.index(answered[0]) :]
+    assert role.port.faults.as_dict() == {}
+
+
+def test_realtime_old_repeated_and_second_frames_are_still_told_apart(realtime_controller):
+    """Frames that are no new step keep their kinds: the last one again is repeated, an
+    older one of this run stale, another frame for the last step a conflict; a frame that
+    is none of these (another run's, with an old step's seq) fails the CRC."""
+    role, answered = realtime_controller
+    for step in range(10):
+        role.handle(_measurement(step), step * PERIOD_NS)
+    now = 10 * PERIOD_NS
+    role.handle(_measurement(9), now)
+    role.handle(_measurement(7), now)
+    role.handle(_measurement(9, omega_td=1.0), now)
+    role.handle(_measurement(8, Codec(run_id=CODEC.run_id + 1)), now)
+    assert answered == list(range(10))
+    assert role.port.faults.as_dict() == {"repeated": 1, "stale": 1, "conflict": 1, "crc": 1}
+
+
+def test_realtime_controller_joining_a_running_plant_waits_for_its_heartbeat(
+    realtime_controller,
+):
+    """A controller started while the plant runs (a restarted one): the measurements
+    before the plant's first heartbeat cannot be placed, and are neither answered nor
+    counted (they were counted as CRC faults: a restart made the run disturbed); from the
+    heartbeat on, each is its own step."""
+    role, answered = realtime_controller
+    for i, step in enumerate(range(540, 545)):
+        role.handle(_measurement(step), i * PERIOD_NS)
+    role.handle(_plant_heartbeat(544), 4 * PERIOD_NS)
+    for i, step in enumerate(range(545, 560)):
+        role.handle(_measurement(step), (5 + i) * PERIOD_NS)
+    assert answered == list(range(545, 560))
+    assert role.port.faults.as_dict() == {}
+    role.handle(_measurement(560, Codec(run_id=CODEC.run_id + 1)), 20 * PERIOD_NS)
+    assert role.port.faults.as_dict() == {"crc": 1}
