@@ -19,6 +19,7 @@ from enum import IntEnum
 from typing import ClassVar, NamedTuple
 
 from bench.errors import ConfigError, InputError, SimulationError
+from controllers.filters import FirstOrderLowPass
 from controllers.reference import ReferenceSchedule
 from controllers.transfer import friction_torque_nm, string_inertia_kgm2
 from plant_emulator.params import StringParams
@@ -218,7 +219,7 @@ class Controller(ABC):
         self._terms: dict[str, float] = {}
         self._mode = Mode.WAIT if params.disturbance_rejection else Mode.OFF
         self._d_hat_nm = 0.0
-        self._truth_d_nm: float | None = None
+        self._truth_lp: FirstOrderLowPass | None = None  # starts on its first input
         self._hold_until_s: float | None = None  # end of the release hold, s
         self._excess_nm = 0.0  # the release excess of this step, N·m
         self._setup_disturbance_rejection()
@@ -383,7 +384,7 @@ class Controller(ABC):
         self._released_at_s = math.nan
         self._break_mode = self._resolve_break_mode()
         self._viscous_nm_per_rad_s = string.damping_per_s * string_inertia_kgm2(string)
-        self._truth_alpha = 1.0 - math.exp(-self.context.period_s / self.TRUTH_DISTURBANCE_FILTER_S)
+        self._truth_cutoff_hz = 1.0 / (2.0 * math.pi * self.TRUTH_DISTURBANCE_FILTER_S)
 
     def _resolve_break_mode(self) -> str:
         """The break mode for ``auto``: ``speed`` when ``T_b/ζ₁`` exceeds the plan's speed.
@@ -423,12 +424,12 @@ class Controller(ABC):
             self._enter_cancel(t_s)
         if self._mode is Mode.CANCEL and self.disturbance_source == "truth":
             friction = meas.disturbance_nm - self._viscous_nm_per_rad_s * meas.omega_dh_rad_s
-            self._truth_d_nm = (
-                friction
-                if self._truth_d_nm is None
-                else self._truth_d_nm + self._truth_alpha * (friction - self._truth_d_nm)
-            )
-            self._d_hat_nm = self._truth_d_nm
+            if self._truth_lp is None:
+                self._truth_lp = FirstOrderLowPass(self._truth_cutoff_hz, self.context.period_s)
+                self._truth_lp.reset(friction)
+            else:
+                self._truth_lp.step(friction)
+            self._d_hat_nm = self._truth_lp.next_value
 
     def _release_excess_at(self, t_s: float) -> float:
         """What the pipe at the top holds beyond the kinetic torque after the release, N·m:

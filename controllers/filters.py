@@ -168,6 +168,12 @@ class FirstOrderLowPass:
         self._y = y + self._gain * (x - y)
         return y, self._rate_per_s * (x - y)
 
+    @property
+    def next_value(self) -> float:
+        """``y(t_{k+1})``: where the output goes once :meth:`step` took ``x_k`` (for a
+        smoothed value used within the step that took its input)."""
+        return self._y
+
 
 class BilinearLowPass2:
     """Second-order Butterworth low-pass by the bilinear transform (prewarped).

@@ -122,7 +122,7 @@ from controllers.base import (
     Measurement,
     Mode,
 )
-from controllers.filters import binomial_weights
+from controllers.filters import FirstOrderLowPass, binomial_weights
 from controllers.history import History
 from controllers.observer import (
     BoundaryHistories,
@@ -288,8 +288,8 @@ class Recursive(Controller):
                 outputs.append(PredictorOutput("up", section, centre + j))
         self._rows_per_beta = 2 * half + 2
         self.predictor = LinearPredictor(m, outputs, lead, speed_steps)
-        self._err_gain = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * h)
-        self._err_f = 0.0  # low-passed measured-minus-model β at the top, rad/s
+        # measured-minus-model β at the top, low-passed, rad/s
+        self._err_lp = FirstOrderLowPass(self.cutoff_hz, h)
         self._u_d = 0.0  # mode-2 disturbance torque of this step, N·m
         self._k = -1
         self._d_corr_nm = 0.0  # integral correction of d, N·m
@@ -385,7 +385,7 @@ class Recursive(Controller):
             tau_top = z1 * (w_td - beta_s)  # no measured β: the model's
         # α¹(0) = 2ω_TD − β¹(0) follows V_1 when ω_TD follows x; ẋ (the V̇ term) from
         # the smoothed predictions one step ahead
-        x = 0.5 * (v1 + beta_s + self._err_f)
+        x = 0.5 * (v1 + beta_s + self._err_lp.next_value)
         dx = 0.5 * ((v1_next - v1) + (beta_s_next - beta_s)) / h
         i_td = m.top_drive_inertia_kgm2
         u = tau_top + i_td * (dx + self.k_0_per_s * (x - w_td))
@@ -464,7 +464,7 @@ class Recursive(Controller):
         if self.observer is None:
             beta_meas = w_td - meas.tau_td_nm / z1
             # the model's error on β at the top, measured, low-passed (first order)
-            self._err_f += self._err_gain * ((beta_meas - beta_raw) - self._err_f)
+            self._err_lp.step(beta_meas - beta_raw)
         refs = (w_ref, dw_ref, w_ref_next, dw_ref_next)
         u_full, terms = self._law(full, refs, d_visc + d_hat, w_td, meas)
         # eqs 51-53: the part due to d̂ (the law is affine in d), returned by the hook
@@ -478,7 +478,7 @@ class Recursive(Controller):
             d_correction_nm=self._d_corr_nm,
             reference_rad_s=w_ref,
             omega_dh_pred_rad_s=float(full[0]),
-            beta_error_rad_s=self._err_f,
+            beta_error_rad_s=self._err_lp.next_value,
             disturbance_torque_nm=self._u_d,
             **terms,
         )

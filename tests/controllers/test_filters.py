@@ -120,6 +120,20 @@ def test_the_scalar_first_order_low_pass_is_the_order_1_butterworth():
     assert scalar.prototype_delay_s == pytest.approx(general.prototype_delay_s, rel=1e-12)
 
 
+def test_the_first_order_low_pass_value_one_period_on_is_the_next_output():
+    """``next_value`` (the recursive law's error filter, the truth disturbance's smoothing)
+    is y(t_{k+1}): the output the next step returns, the exact step response there."""
+    w = 2 * np.pi * 0.7
+    filt = FirstOrderLowPass(0.7, PERIOD)
+    filt.reset(2.0)
+    for k in range(1, 200):
+        filt.step(-1.0)
+        expected = -1.0 + 3.0 * np.exp(-w * k * PERIOD)
+        assert filt.next_value == pytest.approx(expected, rel=1e-12)
+    ahead = filt.next_value
+    assert filt.step(5.0)[0] == ahead
+
+
 def test_the_band_is_a_4th_order_butterworth():
     """The wave prediction's band: |H| of the Butterworth times the hold's sinc."""
     for f_hz, expected in ((2.0, 1.0 / math.sqrt(1 + (2 / 6) ** 8)), (12.0, 1 / math.sqrt(257))):
