@@ -119,6 +119,9 @@ class ControllerRole(Role):
         on_step: Callable[[MeasurementFrame, float], None] | None = None,
     ) -> None:
         super().__init__(port, config.clock)
+        if config.clock == "realtime":
+            # Behind the plant, only its newest measurement is worth a command.
+            self.latest_only = frozenset({"PLANT_MEAS"})
         self.law = law
         self.config = config
         self.on_step = on_step
@@ -275,18 +278,28 @@ class ControllerRole(Role):
     def _fault(self, cls: type[FrameFaultError], message: str, name: str = "PLANT_MEAS") -> None:
         self.port.count_fault(cls(f"controller: {message}", frame=name))
 
-    def _on_measurement(self, frame: DecodedFrame, now_ns: int) -> None:
+    def supersede(self, frame: DecodedFrame, now_ns: int) -> None:
+        """A measurement with a newer one waiting (realtime, behind the plant): checked and
+        fed to the law as any (its state stays one step per period), no command sent."""
+        if frame.name != "PLANT_MEAS":
+            super().supersede(frame, now_ns)
+        elif self._on_measurement(frame, now_ns, answer=False):
+            self.superseded += 1
+
+    def _on_measurement(self, frame: DecodedFrame, now_ns: int, *, answer: bool = True) -> bool:
+        """Resolve, check and answer a PLANT_MEAS (``answer=False``: the law takes it, no
+        command goes out); whether the law took it."""
         seq = frame.values["seq"]
         k = self._resolve(frame, now_ns)
         if k is None:
-            return
+            return False
         if k == self.k:  # lockstep retry of the step just answered
             if frame.data != self._answered:
                 self._fault(ConflictFrameError, f"a second, different PLANT_MEAS for step {k}")
             elif self._cached is not None:
                 self.retries_answered += 1
                 self.port.resend(self._cached)
-            return
+            return False
         truth = self._truth
         if truth is not None and truth.values["seq"] != seq:
             truth = None
@@ -297,7 +310,7 @@ class ControllerRole(Role):
         if self.config.needs_truth and truth is None:
             self.missing_truth += 1
             logger.debug("controller: step %d without its PLANT_TRUTH, not answered", k)
-            return
+            return False
         t_ns = k * self.period_ns
         meas = self.port.admit(frame, t_ns).values
         tv = self.port.admit(truth, t_ns).values if truth is not None else None
@@ -328,6 +341,10 @@ class ControllerRole(Role):
                     torque, lo, hi,
                 )  # fmt: skip
             torque = min(max(torque, lo), hi)
+        if not answer:
+            self.k, self._answered, self._last_rx_ns = k, frame.data, now_ns
+            self._cached = None
+            return True
         echo = k % self._echo_modulo
         self._cached = self.port.send(
             "TORQUE_CMD",
@@ -342,6 +359,7 @@ class ControllerRole(Role):
         self.commands_sent += 1
         if self.on_step is not None:
             self.on_step(mf, torque)
+        return True
 
     def next_wakeup_ns(self) -> int | None:
         if self.config.handshake_timeout_s is None or self._last_rx_ns is None or self.done:

@@ -34,6 +34,9 @@ from drivers.port import Port
 
 logger = logging.getLogger(__name__)
 
+#: Frames a loop reads ahead at most when it looks for the newest of a kind.
+_MAX_COALESCED = 256
+
 
 class NodeState(enum.IntEnum):
     """Heartbeat ``state`` values (the DBC's value table)."""
@@ -80,6 +83,11 @@ class Role:
         self.done = False
         #: Polling window before a deadline, ns (realtime ticks only).
         self.spin_ns = 0
+        #: Frames the role answers only at their newest: of several of one name waiting
+        #: in the port, the loop hands the older ones to :meth:`supersede`.
+        self.latest_only: frozenset[str] = frozenset()
+        #: Frames of :attr:`latest_only` handed to :meth:`supersede`.
+        self.superseded = 0
 
     @property
     def step_index(self) -> int:
@@ -102,6 +110,11 @@ class Role:
 
     def handle(self, frame: DecodedFrame, now_ns: int) -> None:
         """A good frame arrived (every frame: ignore the ones of no interest)."""
+
+    def supersede(self, frame: DecodedFrame, now_ns: int) -> None:
+        """A frame of :attr:`latest_only` with a newer one of its name waiting behind it
+        (the loop dispatches that one): take what it says, answer nothing.  Default: drop it."""
+        self.superseded += 1
 
     def next_wakeup_ns(self) -> int | None:
         """Monotonic time the role wants :meth:`on_wakeup` called, or ``None``."""
@@ -204,7 +217,11 @@ class NodeLoop:
         now = self.clock()
         handled = False
         if frame is not None:
-            self._dispatch(frame, now)
+            if frame.name in role.latest_only:
+                self._dispatch_newest(frame)
+                now = self.clock()
+            else:
+                self._dispatch(frame, now)
             handled = True
         if not role.done:
             wake = role.next_wakeup_ns()
@@ -247,6 +264,29 @@ class NodeLoop:
         if frame.name == "HEARTBEAT_BENCH":
             self._bench_seen = now
         role.handle(frame, now)
+
+    def _dispatch_newest(self, frame: DecodedFrame) -> None:
+        """Dispatch ``frame`` and every frame already waiting behind it, in order, each
+        frame of ``frame``'s name but the newest to :meth:`Role.supersede` instead.
+
+        Why: a realtime controller that fell behind (descheduled, a burst) would answer
+        each queued measurement in turn, every command late and, past the counter's wrap,
+        for a step the plant cannot place; answering the newest catches up at once.  At
+        most :data:`_MAX_COALESCED` frames are read ahead, so a flood cannot starve the
+        node.
+        """
+        waiting = [frame]
+        for _ in range(_MAX_COALESCED):
+            nxt = self.port.receive(self.clock())  # only what is waiting already
+            if nxt is None:
+                break
+            waiting.append(nxt)
+        newest = max(i for i, f in enumerate(waiting) if f.name == frame.name)
+        for i, f in enumerate(waiting):
+            if i < newest and f.name == frame.name:
+                self.role.supersede(f, self.clock())
+            else:
+                self._dispatch(f, self.clock())
 
     def _newer_command(self, frame: DecodedFrame) -> bool:
         """Whether a BENCH_CTRL is newer than the last one obeyed (a replayed or repeated

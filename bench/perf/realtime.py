@@ -10,6 +10,7 @@ Per case, from the plant's schedule (:class:`drivers.clocks.Schedule`):
   ``overruns_per_min``; ``late_over_1ms``: whether any wake-up was more than 1 ms late
   (at 1 kHz, any overrun);
 * ``watchdog_trips``: commands that stayed away for the watchdog's time (100 ms);
+* ``superseded``: measurements the controller, behind, did not answer (a newer one waited);
 * ``faults``: frame faults the nodes counted (late or unmatched measurements), and the
   run's ``status`` (``disturbed`` when they count against the run; ``failed: …`` with
   the error when a node gave up, e.g. a lockstep-style handshake timeout, and no figures);
@@ -73,6 +74,7 @@ def _row(
         "overruns": overruns,
         "overruns_per_min": 60.0 * overruns / wall_s if wall_s > 0 else math.nan,
         "watchdog_trips": int(rt.get("watchdog_trips", 0)),
+        "superseded": int(rt.get("measurements_superseded", 0)),
         "faults": int(bus.get("faults_plant", 0)) + int(bus.get("faults_controller", 0)),
         "status": status,
         "plant_cpu_us_per_tick": 1e6 * float(rt.get("plant_cpu_s", math.nan)) / max(ticks, 1),

@@ -336,6 +336,7 @@ def _controller_loop(
         "commands_sent": role.commands_sent,
         "retries_answered": role.retries_answered,
         "missing_truth": role.missing_truth,
+        "measurements_superseded": role.superseded,
         "link": port.link.stats() if port.link is not None else {},
     }
 

@@ -546,6 +546,13 @@ class RunSession:
                 "plant_wall_s": plant.done.get("wall_s", math.nan),
                 "priority": plant.notice,
             }
+            controller = self.children.get("controller")
+            if controller is not None and controller.done:
+                # behind the plant, the controller answers only its newest measurement
+                metrics["realtime"]["commands_sent"] = controller.done.get("commands_sent", 0)
+                metrics["realtime"]["measurements_superseded"] = controller.done.get(
+                    "measurements_superseded", 0
+                )
         return metrics
 
     def finish(self) -> SessionResult:

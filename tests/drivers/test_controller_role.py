@@ -11,7 +11,7 @@ import pytest
 from drivers.codec import Codec
 from drivers.controller_role import ControllerConfig, ControllerRole
 from drivers.port import Port
-from drivers.runtime import NodeState
+from drivers.runtime import NodeLoop, NodeState
 from tests.drivers.fake_nodes import LAWS
 
 PERIOD = 0.01
@@ -156,3 +156,74 @@ def test_realtime_controller_joining_a_running_plant_waits_for_its_heartbeat(
     assert role.port.faults.as_dict() == {}
     role.handle(_measurement(560, Codec(run_id=CODEC.run_id + 1)), 20 * PERIOD_NS)
     assert role.port.faults.as_dict() == {"crc": 1}
+
+
+def _queue(bus, name, step, **values):
+    """Put ``name`` of ``step`` on ``bus`` as the plant sends it."""
+    if name == "PLANT_MEAS":
+        values = {**MEAS_VALUES, **values}
+    data = CODEC.encode(name, {**values, "seq": step % 16}, step=step)
+    bus.send(can.Message(arbitration_id=CODEC.frame_id(name), data=data, is_extended_id=False))
+
+
+TRUTH_VALUES = {"omega_dh": 1.0, "disturbance": 0.0, "stuck_fraction": 0.0}
+
+
+@pytest.mark.parametrize("truth", [False, True])
+def test_realtime_controller_behind_answers_only_the_newest_measurement(truth):
+    """A controller descheduled for 40 periods used to answer the 40 measurements that had
+    queued, one by one, each command as late as the queue was long (at 1 kHz the plant
+    then applied torques tens of ms old).  Behind, it answers the newest measurement, with
+    its own PLANT_TRUTH (the frames in between are still read in order); the law still
+    computes every step (its state), and the others count as superseded; no fault."""
+    channel = f"rt-newest-{uuid.uuid4().hex[:8]}"
+    rx, tx, tap = (can.Bus(interface="virtual", channel=channel) for _ in range(3))
+    answered = []
+    try:
+        port = Port(rx, CODEC, node="controller")
+        config = ControllerConfig(period_s=PERIOD, clock="realtime", needs_truth=truth)
+        fed = []  # every step the law computed, answered or not
+
+        def law(m):
+            fed.append(m.step)
+            return LAWS["ramp"](m)
+
+        role = ControllerRole(port, law, config, lambda m, u: answered.append(m.step))
+        loop = NodeLoop(role)
+        loop.begin()
+        tx.send(can.Message(arbitration_id=CODEC.frame_id("HEARTBEAT_PLANT"),
+                            data=_plant_heartbeat(0).data, is_extended_id=False))  # fmt: skip
+        assert loop.poll(loop.clock() + PERIOD_NS)
+
+        def queue(steps):
+            for step in steps:
+                if truth:
+                    _queue(tx, "PLANT_TRUTH", step, **TRUTH_VALUES)
+                _queue(tx, "PLANT_MEAS", step)
+
+        def until(step):
+            deadline = loop.clock() + 50 * PERIOD_NS
+            while role.k != step and loop.clock() < deadline:
+                loop.poll(loop.clock() + PERIOD_NS)
+
+        queue([0])
+        until(0)
+        assert answered == [0]
+        role._last_rx_ns -= 40 * PERIOD_NS  # then descheduled for 40 periods
+        queue(range(1, 41))
+        until(40)
+        assert answered[-1] == 40
+        assert len(answered) <= 4, answered  # caught up in a few reads, not 40 answers
+        assert fed == list(range(41))  # the law's state still moves one step a period
+        assert role.superseded == 41 - len(answered)
+        assert role.missing_truth == 0
+        assert port.faults.as_dict() == {}
+        commands = []
+        while (msg := tap.recv(0)) is not None:
+            if msg.arbitration_id == CODEC.frame_id("TORQUE_CMD"):
+                commands.append(CODEC.decode(msg.arbitration_id, bytes(msg.data)))
+        modulo = CODEC.spec("TORQUE_CMD").step_modulo
+        assert [c.values["seq_echo"] for c in commands] == [k % modulo for k in answered]
+    finally:
+        for bus in (rx, tx, tap):
+            bus.shutdown()
