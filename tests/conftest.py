@@ -26,6 +26,13 @@ def pytest_configure(config) -> None:
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """Test files that set ``SCHEDULE_FIRST`` (to their reason) run first: pytest-xdist
+    hands out whole files in collection order, and a file of minutes handed out late
+    keeps one worker busy alone while the others have finished."""
+    items.sort(key=lambda item: getattr(getattr(item, "module", None), "SCHEDULE_FIRST", "") == "")
+
+
 def _install_bus_tracker() -> None:
     try:
         import can

@@ -54,6 +54,8 @@ RAMP_S = 80.0  # slow enough: the torque rises 0.2-0.4 % of the break-off in a t
 # module fixture: 130 s of one core on a quiet machine, past 300 s at load 15.  Their
 # budget is the fixture's, not a claim about speed.
 pytestmark = pytest.mark.timeout(scaled(1500))
+#: Run this file first (tests/conftest.py): its reference runs take minutes of one worker.
+SCHEDULE_FIRST = "its reference runs take minutes of one worker"
 
 
 def well_b() -> Parameters:

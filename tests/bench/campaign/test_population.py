@@ -27,6 +27,8 @@ from bench.errors import ConfigError
 from controllers.transfer import friction_torque_nm
 
 SIXTY = draw_population(PopulationSpec(1, 60))
+#: Run this file first (tests/conftest.py): a minute of one worker.
+SCHEDULE_FIRST = "a minute of one worker (the wells' first periods, a campaign sample)"
 
 
 def test_the_same_seed_writes_the_same_files_and_well_k_does_not_depend_on_the_size(tmp_path):
