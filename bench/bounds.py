@@ -154,6 +154,7 @@ CAMPAIGN: Mapping[str, Bound] = {
     "defaults.duration_s": SCENARIO["duration_s"],
     "defaults.timeout_s": Bound(0, 86_400, "s", "a day per case", low_open=True),
     "defaults.profile_hz": Bound(0, 1_000, "Hz", "string profiles per simulated second"),
+    "ecus.*.exit_timeout_s": Bound(0, 3_600, "s", "an hour to exit after STOP", low_open=True),
     # a generated well population as the matrix's scenarios (bench/campaign/population.py)
     "matrix.scenario.population.seed": Bound(0, 2**32 - 1, integer=True),
     "matrix.scenario.population.wells": Bound(1, 1_000, "", "wells", integer=True),

@@ -48,6 +48,7 @@ from bench.errors import BenchError, ConfigError
 
 if TYPE_CHECKING:
     from bench.config import Scenario
+    from bench.session.ecu import EcuCommand
 
 
 #: Test hook (see the module docstring): ``PATTERN:KIND``, KIND one of :data:`FAULT_KINDS`.
@@ -117,6 +118,11 @@ class CaseSpec:
         a log's size).
     node_offset : int
         Bench number on a shared bus (frame ids + offset).
+    external : str, optional
+        ``external:NAME``: the case's controller is an ECU outside the bench (the plant
+        node alone on a HIL bus, the run credited to it).
+    ecu : bench.session.ecu.EcuCommand, optional
+        With ``external``: how the bench starts that ECU (the campaign's ``ecus.NAME``).
     """
 
     case_id: str
@@ -130,6 +136,8 @@ class CaseSpec:
     record: bool = True
     profile_hz: float = 10.0
     node_offset: int = 0
+    external: str | None = None
+    ecu: EcuCommand | None = None
 
     @property
     def in_process(self) -> bool:
@@ -355,6 +363,10 @@ def _run_hil(
         node_offset=spec.node_offset,
         command=("drillbench", "campaign", spec.name),
         realtime_priority=False,
+        # an ECU's case: the plant alone, the bench starts the ECU on the case's bus
+        nodes=("plant",) if spec.external else ("plant", "controller"),
+        external=spec.external,
+        ecu=spec.ecu,
     )
     _maybe_fault(spec, "step")
     outcome = run_scenario(scenario, options)

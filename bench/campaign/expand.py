@@ -183,9 +183,11 @@ def expand(campaign: Campaign, population_root: Path | None = None) -> list[Case
                 scenarios[scenario_ref] = load_scenario(scenario_ref, cache=documents)
             plain = scenarios[scenario_ref]
             controller = str(point.get("controller", plain.controller_name))
+            ecu = campaign.ecu(controller)
             dr_mode = settings.pop("disturbance_rejection")
             dr = dr_mode == "on" or (dr_mode == "auto" and plain.string.friction is not None)
-            overrides = _overrides(plain, controller, dr, defaults, settings)
+            dr = dr and ecu is None  # an ECU runs its own law: no bench setting of a law's
+            overrides = _overrides(plain, None if ecu else controller, dr, defaults, settings)
             scenario = load_scenario(scenario_ref, overrides, cache=documents)
         except ConfigError as err:
             raise ConfigError(f"{where}: {err}") from err
@@ -197,6 +199,9 @@ def expand(campaign: Campaign, population_root: Path | None = None) -> list[Case
             "clock": defaults.clock,
             "profile_hz": defaults.profile_hz,
         }
+        if ecu is not None:  # resume reruns a case whose ECU is started otherwise
+            resolved["ecu"] = {"controller": controller, "argv": list(ecu.argv),
+                               "cwd": ecu.cwd, "exit_timeout_s": ecu.exit_timeout_s}  # fmt: skip
         digest = case_hash(resolved)
         case_id = f"{slug}-{digest[:8]}"
         name = _case_name(params, controller, dr)
@@ -217,6 +222,8 @@ def expand(campaign: Campaign, population_root: Path | None = None) -> list[Case
             clock=defaults.clock,
             timeout_s=defaults.timeout_s,
             profile_hz=defaults.profile_hz,
+            external=controller if ecu is not None else None,
+            ecu=ecu,
         )
         cases.append(
             Case(
@@ -236,19 +243,27 @@ def expand(campaign: Campaign, population_root: Path | None = None) -> list[Case
 
 
 def _overrides(
-    plain: Any, controller: str, dr: bool, defaults: RunDefaults, settings: Mapping[str, Any]
+    plain: Any,
+    controller: str | None,
+    dr: bool,
+    defaults: RunDefaults,
+    settings: Mapping[str, Any],
 ) -> list[ScenarioOverride]:
-    """The overrides that resolve one case's scenario (order matters: later wins)."""
+    """The overrides that resolve one case's scenario (order matters: later wins);
+    ``controller`` ``None``: an ECU's case (the scenario's controller block stays: no law
+    of the bench runs, the run is credited to the ECU)."""
     from bench.config import link_overrides
 
-    block: dict[str, Any] = {"name": controller}
-    if controller == plain.controller_name:
-        block.update(plain.controller_params)  # the scenario's own parameters for its law
-    if dr:
-        block["disturbance_rejection"] = True
-    elif block.get("disturbance_rejection"):
-        block["disturbance_rejection"] = False  # the case's setting, not the file's
-    out: list[ScenarioOverride] = [("controller", canonical(block))]
+    out: list[ScenarioOverride] = []
+    if controller is not None:
+        block: dict[str, Any] = {"name": controller}
+        if controller == plain.controller_name:
+            block.update(plain.controller_params)  # the scenario's own parameters for its law
+        if dr:
+            block["disturbance_rejection"] = True
+        elif block.get("disturbance_rejection"):
+            block["disturbance_rejection"] = False  # the case's setting, not the file's
+        out.append(("controller", canonical(block)))
     if defaults.control_period_ms is not None:
         out.append(("control_period_s", defaults.control_period_ms / 1000.0))
     if defaults.duration_s is not None:

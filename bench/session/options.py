@@ -10,6 +10,7 @@ from typing import Any
 from bench.config import external_controller
 from bench.errors import ConfigError
 from bench.result import RunResult
+from bench.session.ecu import EcuCommand
 from bench.session.node_child import NODES
 
 CLOCKS = ("lockstep", "realtime")
@@ -66,6 +67,9 @@ class RunOptions:
         only with the plant node alone.  The run is credited to it, and the bench sends it
         the set-point (BENCH_SETPOINT), START once it is READY and STOP at the end
         (:mod:`bench.session.external`).
+    ecu : EcuCommand, optional
+        With ``external``: the bench starts the ECU itself once the bus is up, and ends it
+        (:mod:`bench.session.ecu`).
     """
 
     bus: str = "auto"
@@ -88,8 +92,14 @@ class RunOptions:
     node_offset: int = 0
     command: tuple[str, ...] = ()
     external: str | None = None
+    ecu: EcuCommand | None = None
 
     def __post_init__(self) -> None:
+        if self.ecu is not None and self.external is None:
+            raise ConfigError(
+                "--ecu-command: the bench starts an ECU only as the run's controller: "
+                "--node plant --controller external:NAME"
+            )
         if self.external is not None:
             if external_controller(self.external) is None:
                 raise ConfigError(f"external must be external[:NAME], got {self.external!r}")

@@ -44,6 +44,7 @@ from bench.result import RunResult
 from bench.session.bus_monitor import BusMonitor
 from bench.session.children import NodeChild, bus_fileno, fork_node
 from bench.session.disturbance import DISTURBED, assess, describe
+from bench.session.ecu import EcuProcess
 from bench.session.external import ExternalPeer
 from bench.session.node_child import FAULT_ENV, NODES, NodeJob
 from bench.session.options import RunOptions, SessionResult
@@ -128,6 +129,7 @@ class RunSession:
             max(1, round(1.0 / (options.profile_hz * self.period_s))) if options.profile_hz else 0
         )
         self.external = ExternalPeer(scenario, self.steps) if options.external else None
+        self.ecu: EcuProcess | None = None  # the ECU the bench starts (options.ecu)
 
     # ------------------------------------------------------------------ set-up
     def start(self) -> None:
@@ -176,6 +178,8 @@ class RunSession:
         self._fork_nodes(spec, bus_fileno(bus))
         if opts.record:
             self._open_recorder(spec)
+        if opts.ecu is not None:
+            self._start_ecu()
         self.supervisor = Supervisor(self.port, clock=opts.clock, on_frame=None)
         self._wait(
             lambda: all(
@@ -201,6 +205,17 @@ class RunSession:
         pids = ", ".join(f"{n} pid {c.pid}" for n, c in self.children.items())
         self._event(f"run started: {pids} on {spec}, {opts.clock} clock")
         self._message(logging.INFO, f"running: {pids}")
+
+    def _start_ecu(self) -> None:
+        """Start the ECU on the bus now up (its output beside the log)."""
+        assert self.options.ecu is not None and self.external is not None
+        bus = self.bus_session.spec
+        folder = self.recorder.out_dir if self.recorder is not None else None
+        self.ecu = EcuProcess(self.options.ecu, self.external.label, bus.interface,
+                              bus.channel or "", self.options.node_offset, folder)  # fmt: skip
+        what = f"{self.external.label}: ECU started, pid {self.ecu.pid}: {self.ecu.argv}"
+        self._message(logging.INFO, what)
+        self._event(what, source="ecu", kind="ecu")
 
     def _plant_start(self) -> str:
         if self.options.start is not None:
@@ -315,6 +330,8 @@ class RunSession:
             self._event(self.error or "", level="error", source=first.node, kind="crash")
             self._stop_children(self.error or "")
             raise NodeCrashedError(self._crash_message(first))
+        if self.ecu is not None and not self._stop_sent:
+            self.ecu.check_alive()
         self._check_stall(now)
         if now >= self._next_progress:
             self._next_progress = now + round(self.options.progress_interval_s * NS_PER_S)
@@ -417,6 +434,8 @@ class RunSession:
             failed = [c for c in self.children.values() if c.failure() is not None]
             if failed:
                 raise NodeCrashedError(self._crash_message(failed[0]))
+            if self.ecu is not None:
+                self.ecu.check_alive()
             if time.monotonic() >= deadline:
                 seen = ", ".join(f"{n} {s.name}" for n, s in sorted(self.monitor.states.items()))
                 raise HandshakeTimeoutError(
@@ -553,6 +572,10 @@ class RunSession:
         self.status = "completed"
         self._pump(0.0)
         self._end_external()
+        if self.ecu is not None:
+            self.ecu.finish()  # raises if it failed: the run is an error (the log says why)
+            self._event(f"{self.external.label}: ECU exited with status 0", source="ecu",
+                        kind="ecu")  # fmt: skip
         self._drain_bus()
         self.table.flush()
         result = self.result()
@@ -675,6 +698,10 @@ class RunSession:
                     self._stop_sent = True  # the external controller ends too
                     with contextlib.suppress(BenchError):
                         self.supervisor.stop()
+                if self.ecu is not None:  # a moment for it to take the STOP, then killed
+                    self.ecu.stop(min(self.options.end_timeout_s, 2.0))
+                    self._event(f"{self.external.label}: ECU ended: {self.ecu.failure('')}",
+                                level="warning", source="ecu", kind="ecu")  # fmt: skip
             finally:
                 try:
                     rec = self.recorder
@@ -700,6 +727,8 @@ class RunSession:
                         os.kill(child.pid, signal.SIGKILL)
                     child.reap(block=True)
                 child.channel.close()
+            if self.ecu is not None:
+                self.ecu.close()
             try:
                 if self.recorder is not None:
                     self.recorder.close()
