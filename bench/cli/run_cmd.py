@@ -63,6 +63,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "BENCH_CTRL START/STOP, --controller LAW says the peer runs LAW",
     )
     parser.add_argument(
+        "--ecu-command",
+        metavar="CMD",
+        help="with --node plant --controller external[:NAME]: the bench starts the ECU with "
+        "CMD (split as a shell would, no shell runs) once the bus is up, {interface}, "
+        "{channel}, {node_offset} and {python} filled in and CAN_INTERFACE/CAN_CHANNEL set, "
+        "and ends it after STOP (its stderr in the log folder)",
+    )
+    parser.add_argument(
         "--start",
         choices=("command", "peer", "now"),
         help="when the plant starts: BENCH_CTRL START, the controller's first heartbeat, at "
@@ -128,6 +136,17 @@ def run(args: argparse.Namespace) -> int:
         external = EXTERNAL_CONTROLLER  # no law runs here: the run is not the scenario's law's
     scenario = scenario_from_args(args)
     nodes = (args.node,) if args.node else ("plant", "controller")
+    ecu = None
+    if args.ecu_command is not None:
+        import shlex
+
+        from bench.session.ecu import EcuCommand, check_command
+
+        try:
+            words = shlex.split(args.ecu_command)
+        except ValueError as err:
+            raise ConfigError(f"--ecu-command: {err}") from err
+        ecu = EcuCommand(check_command(words, "--ecu-command"))
     options = RunOptions(
         bus=args.bus,
         clock=args.clock,
@@ -142,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         node_offset=args.node_offset,
         command=tuple(sys.argv),
         external=external,
+        ecu=ecu,
     )
     label = f"{scenario.name}/{external or scenario.controller_name}"
     bar = ProgressBar(label, enabled=False if args.quiet else None)

@@ -33,6 +33,7 @@ import logging
 import math
 import os
 import select
+import shlex
 import signal
 import time
 from collections.abc import Callable
@@ -213,7 +214,9 @@ class RunSession:
         folder = self.recorder.out_dir if self.recorder is not None else None
         self.ecu = EcuProcess(self.options.ecu, self.external.label, bus.interface,
                               bus.channel or "", self.options.node_offset, folder)  # fmt: skip
-        what = f"{self.external.label}: ECU started, pid {self.ecu.pid}: {self.ecu.argv}"
+        what = (
+            f"{self.external.label}: ECU started, pid {self.ecu.pid}: {shlex.join(self.ecu.argv)}"
+        )
         self._message(logging.INFO, what)
         self._event(what, source="ecu", kind="ecu")
 

@@ -21,7 +21,7 @@ from bench.session.loop import simulate
 from bench.units import rad_s_to_rpm
 from drivers.codec import Codec
 from tests.bench.recording.helpers import read_log
-from tests.bench.session.helpers import START_TIMEOUT_S, Cli
+from tests.bench.session.helpers import START_TIMEOUT_S, Cli, alive
 from tests.paths import REPO
 
 ECU = REPO / "examples" / "external_ecu" / "ecu.py"
@@ -125,3 +125,36 @@ def test_a_setpoint_frame_carries_the_reference_and_its_slope():
     # resolution of the schedule.
     ahead = got["omega_ref"] + got["domega_ref"] * 10 * scenario.control_period_s
     assert ahead == pytest.approx(scenario.reference.value(25.1), abs=0.003)
+
+
+def test_run_starts_the_ecu_itself_with_ecu_command_and_fails_with_its_status(tmp_path):
+    """``--ecu-command``: the ECU gets the bus from CAN_INTERFACE/CAN_CHANNEL (no
+    --interface), START and STOP; an ECU that exits at once fails the run (exit 1) with its
+    status and last stderr line; and the flag needs an external controller (exit 2)."""
+    out = tmp_path / "log"
+    ok = Cli(["run", "paper-a", "--node", "plant", "--bus", "remote", "--duration", "2",
+              "--controller", "external:example", "--out", str(out),
+              "--ecu-command", f"{{python}} {ECU}"])  # fmt: skip
+    assert ok.finish(START_TIMEOUT_S + 120) == 0, ok.err_text
+    said = (out / "ecu-stderr.txt").read_text()
+    assert "BENCH_CTRL START" in said
+    assert "BENCH_CTRL STOP after step 199: 200 commands, 0 faults" in said, said
+    pid = int(ok.err_text.split("ECU started, pid ")[1].split(":")[0])
+    assert not alive({pid})
+    crash = "import sys; print('ecu: no CAN adapter', file=sys.stderr); sys.exit(5)"
+    bad = Cli(["run", "paper-a", "--node", "plant", "--bus", "remote", "--duration", "2",
+               "--controller", "external:crash", "--out", str(tmp_path / "bad"),
+               "--ecu-command", f'{{python}} -c "{crash}"'])  # fmt: skip
+    assert bad.finish(START_TIMEOUT_S + 120) == 1, bad.err_text
+    assert re.search(
+        r"error: external:crash: the ECU \(pid \d+\) exited with status 5 before the bench's "
+        r"STOP; its stderr's last line: ecu: no CAN adapter",
+        bad.err_text,
+    ), bad.err_text
+    assert (
+        read_log(tmp_path / "bad" / "run.mcap")["metadata"]["drillbench.result"]["status"]
+        == "error"
+    )
+    alone = Cli(["run", "paper-a", "--ecu-command", "ecu"])
+    assert alone.finish(START_TIMEOUT_S) == 2
+    assert "--ecu-command" in alone.err_text and "external:NAME" in alone.err_text
