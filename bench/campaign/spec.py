@@ -13,6 +13,10 @@ A campaign states a specification once and gets a verdict per case::
       torque_lsb_nm: [0, 100]
       disturbance_rejection: [auto] # auto (on where there is friction) | on | off
       friction.mu_static: [0.45]    # any dotted scenario path, as for --set
+    ecus:                           # ECUs the bench starts (controller: external:NAME,
+      plc1:                         # on bus: remote or socketcan:IFACE), in this folder
+        command: ["{python}", ecu.py, --channel, "{channel}"]  # also {interface}, {node_offset}
+        exit_timeout_s: 10          # after STOP; then killed, the case an error
     defaults:                       # every case (all optional)
       clock: lockstep               # lockstep | realtime (realtime: HIL buses only)
       bus: virtual                  # virtual (in-process) | none | remote | socketcan:IFACE
@@ -58,13 +62,14 @@ from typing import Any
 
 from bench import bounds
 from bench.bounds import CAMPAIGN, METRIC_RANGES
-from bench.campaign.case import IN_PROCESS_BUS, NO_BUS, check_bus
+from bench.campaign.case import IN_PROCESS_BUS, check_bus
+from bench.campaign.ecus import check_externals, read_ecus
 from bench.campaign.population import PopulationSpec
 from bench.config import external_controller, load_document, packaged_names, resolve_packaged
 from bench.document import DocumentReader, check_tree, shown_key
 from bench.errors import ConfigError
 from bench.schema import choices, shown
-from bench.session.ecu import EcuCommand, check_command
+from bench.session.ecu import EcuCommand
 
 #: Metrics a criterion may name (top level of :func:`bench.session.metrics.compute_metrics`).
 METRICS = (
@@ -273,9 +278,10 @@ def build_campaign(doc: Mapping[str, Any], source: str, label: str) -> Campaign:
     description = top.text("description", "")
     matrix, population = _matrix(top.child("matrix"), label)
     axes = {a.key: a for a in matrix}
-    ecus = _ecus(top.child("ecus", {}), Path(source).parent)
+    ecus = read_ecus(top.child("ecus", {}), Path(source).parent)
     defaults = _defaults(top.child("defaults", {}), label)
-    _check_externals(axes, ecus, defaults, label)
+    controllers = axes["controller"].values if "controller" in axes else ()
+    check_externals(controllers, ecus, defaults.bus, label)
     criteria = tuple(
         c for c in _criteria(top.raw("criteria", {}), label, "criteria").values() if c is not None
     )
@@ -308,58 +314,6 @@ def build_campaign(doc: Mapping[str, Any], source: str, label: str) -> Campaign:
         ecus=tuple(ecus.items()),
         document=dict(doc),
     )
-
-
-def _ecus(r: DocumentReader, base: Path) -> dict[str, EcuCommand]:
-    """``ecus: {NAME: {command: [...], exit_timeout_s: …}}``: the ECUs the bench starts,
-    each in the campaign file's folder."""
-    out = {}
-    for name in list(r.data):
-        where = shown_key(r.path(str(name)))
-        try:
-            external_controller(f"external:{name}")
-        except ConfigError:
-            raise r.error("an ECU's name is up to 40 letters, digits, _, . or -", where) from None
-        item = r.child(name)
-        argv = check_command(item.raw("command"), f"{r.label}: {item.path('command')}")
-        timeout = item.number("exit_timeout_s", 10.0)
-        item.finish()
-        out[name] = EcuCommand(argv, str(base.resolve()), timeout)
-    r.finish()
-    return out
-
-
-def _check_externals(
-    axes: Mapping[str, Axis], ecus: Mapping[str, EcuCommand], defaults: RunDefaults, label: str
-) -> None:
-    """An ``external:NAME`` controller: its ECU is in ``ecus``, and its cases run on a bus
-    the ECU's process can join."""
-    axis = axes.get("controller")
-    for i, value in enumerate(axis.values if axis is not None else ()):
-        where = f"{label}: matrix.controller[{i}]"
-        try:
-            name = external_controller(value)
-        except ConfigError as err:
-            raise ConfigError(f"{where}: {err}") from None
-        if name is None:
-            continue
-        if name == "external":
-            raise ConfigError(
-                f"{where}: external needs a NAME in a campaign (external:NAME), the key of "
-                "its ecus entry"
-            )
-        ecu = name.partition(":")[2]
-        if ecu not in ecus:
-            raise ConfigError(
-                f"{where}: {name}: no ecus.{ecu} says how to start it "
-                f"(ecus: {{{ecu}: {{command: [...]}}}}; have: {choices(ecus, ecu) or 'none'})"
-            )
-        if defaults.bus in (IN_PROCESS_BUS, NO_BUS):
-            raise ConfigError(
-                f"{label}: defaults.bus: {defaults.bus}: {name} (matrix.controller[{i}]) is a "
-                "process of its own, on a bus it can join: use bus: remote (a loopback "
-                "relay per case) or socketcan:IFACE"
-            )
 
 
 def reseeded(campaign: Campaign, seed: int) -> Campaign:

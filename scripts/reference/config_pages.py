@@ -206,8 +206,9 @@ def campaign_document() -> dict[str, Any]:
     return {
         "name": "reference",
         "description": "every key",
-        "matrix": {"scenario": ["paper-a"], "controller": ["stiff_pi"]},
-        "defaults": {},
+        "matrix": {"scenario": ["paper-a"], "controller": ["stiff_pi", "external:plc1"]},
+        "ecus": {"plc1": {"command": ["{python}", "ecu.py"], "exit_timeout_s": 10}},
+        "defaults": {"bus": "remote"},
         "criteria": {"residual_osc_rpm": {"max": 5, "min": 0}},
         "overrides": [
             {"match": {"scenario": "paper-a"}, "criteria": {}, "set": {"seed": 1}},
@@ -228,6 +229,7 @@ def campaign_keys() -> dict[str, Key]:
     out: dict[str, Key] = {}
     for key in keys.values():
         key.path = re.sub(r"^criteria\.[a-z_]+\.", "criteria.<metric>.", key.path)
+        key.path = re.sub(r"^ecus\.[^.]+(\.|$)", r"ecus.<NAME>\1", key.path)
         out.setdefault(key.path, key)
     return dict(sorted(out.items(), key=lambda kv: _key_order(kv[0])))
 

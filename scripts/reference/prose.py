@@ -140,6 +140,7 @@ RAW_KINDS = {
     "overrides[].set": "mapping",
     "expect_fail": "list",
     "report.heatmaps": "list",
+    "ecus.<NAME>.command": "list",
 }
 
 
@@ -151,6 +152,20 @@ CAMPAIGN_DOC: dict[str, str] = {
         "The cases are the product of these lists. Keys: `scenario` (required), "
         "`controller`, the link and setting keys below, or any scenario path as `--set` "
         "takes it."
+    ),
+    "ecus": (
+        "ECUs the bench starts for the `external:NAME` controllers of the matrix (HIL buses "
+        "only: `bus: remote` or `socketcan:IFACE`), by NAME."
+    ),
+    "ecus.<NAME>": "How to start the ECU of `external:NAME`.",
+    "ecus.<NAME>.command": (
+        "The ECU's command, a list of arguments (no shell), run in the campaign file's folder "
+        "once the case's bus is up; `{python}` (the bench's interpreter), `{interface}`, "
+        "`{channel}` and `{node_offset}` are filled in, and `CAN_INTERFACE`/`CAN_CHANNEL` set."
+    ),
+    "ecus.<NAME>.exit_timeout_s": (
+        "After BENCH_CTRL STOP, how long it may take to exit before it is killed (the case "
+        "an `error`, as for a non-zero exit)."
     ),
     "defaults": "How every case runs.",
     "defaults.clock": "`lockstep` or `realtime` (realtime: HIL buses only).",
