@@ -21,6 +21,7 @@ from bench.units import rad_s_to_rpm
 from tests.bench.campaign.helpers import summary
 from tests.bench.session.helpers import START_TIMEOUT_S, Cli, alive
 from tests.paths import REPO
+from tests.timing import scaled
 
 ECU = REPO / "examples" / "external_ecu" / "ecu.py"
 
@@ -147,7 +148,8 @@ def test_a_failing_and_a_deaf_ecu_are_case_errors_and_are_ended(tmp_path):
         matrix={"scenario": ["paper-a"], "controller": ["external:crash", "external:deaf"]},
         ecus={"crash": {"command": ["{python}", "-c", crash]},
               "deaf": {"command": ["{python}", "-c", deaf]}},
-        defaults={"bus": "remote", "duration_s": 1, "timeout_s": 15, "profile_hz": 0},
+        # the deaf one waits out its timeout; the crashing one must fail well inside it
+        defaults={"bus": "remote", "duration_s": 1, "timeout_s": scaled(15), "profile_hz": 0},
     )  # fmt: skip
     out = tmp_path / "out"
     cli = Cli(["campaign", str(path), "--out", str(out), "--workers", "2"])
