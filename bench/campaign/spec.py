@@ -13,6 +13,10 @@ A campaign states a specification once and gets a verdict per case::
       torque_lsb_nm: [0, 100]
       disturbance_rejection: [auto] # auto (on where there is friction) | on | off
       friction.mu_static: [0.45]    # any dotted scenario path, as for --set
+    ecus:                           # ECUs the bench starts (controller: external:NAME,
+      plc1:                         # on bus: remote or socketcan:IFACE), in this folder
+        command: ["{python}", ecu.py, --channel, "{channel}"]  # also {interface}, {node_offset}
+        exit_timeout_s: 10          # after STOP; then killed, the case an error
     defaults:                       # every case (all optional)
       clock: lockstep               # lockstep | realtime (realtime: HIL buses only)
       bus: virtual                  # virtual (in-process) | none | remote | socketcan:IFACE
@@ -59,11 +63,13 @@ from typing import Any
 from bench import bounds
 from bench.bounds import CAMPAIGN, METRIC_RANGES
 from bench.campaign.case import IN_PROCESS_BUS, check_bus
+from bench.campaign.ecus import check_externals, read_ecus
 from bench.campaign.population import PopulationSpec
-from bench.config import load_document, packaged_names, resolve_packaged
+from bench.config import external_controller, load_document, packaged_names, resolve_packaged
 from bench.document import DocumentReader, check_tree, shown_key
 from bench.errors import ConfigError
 from bench.schema import choices, shown
+from bench.session.ecu import EcuCommand
 
 #: Metrics a criterion may name (top level of :func:`bench.session.metrics.compute_metrics`).
 METRICS = (
@@ -230,7 +236,13 @@ class Campaign:
     expect_fail: tuple[ExpectFail, ...] = ()
     heatmaps: tuple[Heatmap, ...] = ()
     population: PopulationSpec | None = None
+    ecus: tuple[tuple[str, EcuCommand], ...] = ()
     document: Mapping[str, Any] = field(default_factory=dict, repr=False)
+
+    def ecu(self, controller: str) -> EcuCommand | None:
+        """How to start the ECU of an ``external:NAME`` case (``None``: not external)."""
+        name = external_controller(controller)
+        return dict(self.ecus).get(name.partition(":")[2]) if name else None
 
     @property
     def axes(self) -> tuple[str, ...]:
@@ -266,7 +278,10 @@ def build_campaign(doc: Mapping[str, Any], source: str, label: str) -> Campaign:
     description = top.text("description", "")
     matrix, population = _matrix(top.child("matrix"), label)
     axes = {a.key: a for a in matrix}
+    ecus = read_ecus(top.child("ecus", {}), Path(source).parent)
     defaults = _defaults(top.child("defaults", {}), label)
+    controllers = axes["controller"].values if "controller" in axes else ()
+    check_externals(controllers, ecus, defaults.bus, label)
     criteria = tuple(
         c for c in _criteria(top.raw("criteria", {}), label, "criteria").values() if c is not None
     )
@@ -296,6 +311,7 @@ def build_campaign(doc: Mapping[str, Any], source: str, label: str) -> Campaign:
         expect_fail=expect,
         heatmaps=heatmaps,
         population=population,
+        ecus=tuple(ecus.items()),
         document=dict(doc),
     )
 
