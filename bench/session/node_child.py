@@ -51,6 +51,8 @@ from drivers.runtime import describe_loop
 if TYPE_CHECKING:
     from bench.config import Scenario
 
+logger = logging.getLogger(__name__)
+
 NODES = ("plant", "controller")
 START_MODES = ("command", "peer", "now")
 
@@ -147,6 +149,8 @@ class InjectedFault:
         if k < self.step:
             return
         if self.kind == "stall":
+            # silent on the bus; the line on stderr tells a test the stall has begun
+            logger.warning("%s: injected stall at step %d", job.node, k)
             while True:  # as a node blocked in a send to a dead relay: only a kill ends it
                 time.sleep(3600)
         raise InjectedFaultError(f"injected fault at step {k} ({FAULT_ENV}={job.fault})")

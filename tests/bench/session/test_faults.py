@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import json
 import signal
+import sys
 
 import pytest
 
 from tests.bench.recording.helpers import read_log
 from tests.bench.session.helpers import Cli, descendants, run_cli, wait_gone
+from tests.timing import scaled
 
 LONG = ["run", "paper-a", "--bus", "remote", "--duration", "100"]
 
@@ -80,6 +82,54 @@ def test_nodes_that_stall_alive_and_silent_end_the_run_within_the_handshake_time
     result = log["metadata"]["drillbench.result"]
     # what the plant had batched up before it stalled (its last batch never leaves it)
     assert result["status"] == "error" and 30 <= int(result["steps"]) <= 50
+    pids = json.loads(log["metadata"]["drillbench.run"]["extra"])["pids"]
+    assert not wait_gone(set(pids.values()))
+
+
+@pytest.mark.parametrize(
+    ("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["sigint", "sigterm"]
+)
+def test_a_signal_ends_a_run_whose_bus_hung(tmp_path, sig, code):
+    """The hung bus of the reliability issue: both nodes stopped at step 50, alive and
+    silent, the handshake timeout ten minutes away.  A signal still ends the run (the
+    orchestrator's wait has no part that does not look at signals), the log finalised,
+    no process left."""
+    cli = Cli(
+        [*LONG, "--handshake-timeout", "600", "--out", str(tmp_path / "log")],
+        env={"DRILLBENCH_INJECT_FAULT": "all:50:stall"},
+    )
+    tree = _running(cli)
+    cli.wait_line("plant: injected stall at step 50")
+    cli.wait_line("controller: injected stall at step 50")
+    cli.signal(sig)
+    assert cli.finish(scaled(30)) == code, cli.err_text
+    assert not wait_gone(tree), f"left running: {wait_gone(tree)}"
+    assert "Traceback" not in cli.err_text
+    result = read_log(tmp_path / "log" / "run.mcap")["metadata"]["drillbench.result"]
+    assert result["status"] == "interrupted"
+    assert int(result["steps"]) <= 50
+
+
+def test_sigterm_ends_a_run_under_a_flood_of_its_own_ids(tmp_path):
+    """A third client floods the relay with a sniffed heartbeat of the run's own ids: the
+    run goes on, and SIGTERM a second later ends it (the drain and the bus close have
+    deadlines): exit 143, no traceback, the log readable."""
+    from tests.drivers.bus_abuse import aim
+
+    out = tmp_path / "log"
+    report = aim(
+        "flood",
+        [sys.executable, "-m", "bench.cli", *LONG, "--out", str(out)],
+        after_s=0.0,
+        after_frame="TORQUE_CMD",
+        term_after_s=1.0,
+        timeout_s=scaled(90),
+    )
+    assert report["sigterm_sent"] and not report["killed_by_harness"], report
+    assert report["exit"] == 143, report
+    assert report["tracebacks"] == 0, report
+    log = read_log(out / "run.mcap")
+    assert log["metadata"]["drillbench.result"]["status"] == "interrupted"
     pids = json.loads(log["metadata"]["drillbench.run"]["extra"])["pids"]
     assert not wait_gone(set(pids.values()))
 
