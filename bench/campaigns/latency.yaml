@@ -40,19 +40,19 @@ report:
 expect_fail:
   # The baselines fail B without any latency (see the paper campaign).
   - {controller: [stiff_pi, softtorque, ztorque], reason: "fails scenario B already without latency (paper campaign)"}
-  # Our laws: the map as measured on this bench (drillbench campaign latency, 2026-12-13),
-  # recorded so that a change which moves a limit shows up (as a failure, or as an
-  # unexpected pass), never loosened to pass.
+  # Our laws: the map as measured on this bench (drillbench campaign latency, 2026-12-21,
+  # on the plant with its cell coupling), recorded so that a change which moves a limit
+  # shows up (as a failure, or as an unexpected pass), never loosened to pass.
   - controller: ztorque_ff
-    latency_ms: [10, 20, 30, 50, 100]
-    reason: "from one control period of command delay the second plateau rings (19-22 rpm at 10 ms, 50 rpm at 30 ms); re-sticks at 100 ms"
+    latency_ms: [20, 30, 50, 100]
+    reason: "from two control periods of command delay the second plateau rings (21-22 rpm at 20 ms, 27-33 rpm at 30 ms, 32-71 rpm at 50-100 ms); 0.75 rpm at 10 ms"
   - controller: mid
     latency_ms: [20, 30, 50, 100]
-    reason: "unstable from two control periods of delay (stick-slip, residual > 75 rpm)"
+    reason: "unstable from two control periods of delay (stick-slip, residual > 60 rpm)"
   - controller: mid
-    latency_ms: 10
+    latency_ms: [0, 10]
     torque_lsb_nm: 1000
-    reason: "10 ms with 1000 N.m steps: residual 6.2 rpm > 5"
+    reason: "1000 N.m steps (3 % of the limit): residual 5.1 rpm at 0 ms, 12.2 rpm at 10 ms (0.3-0.6 rpm at 0-100 N.m, 4.1 rpm at 300 N.m)"
   - controller: recursive
     latency_ms: [30, 50, 100]
-    reason: "residual 7.6-9.6 rpm at 30 ms (0.3-0.6 rpm up to 20 ms); stick-slip and divergence from 50 ms"
+    reason: "residual 8.8-9.0 rpm at 30 ms (0.01-0.19 rpm up to 20 ms); stick-slip and divergence from 50 ms"
