@@ -24,7 +24,13 @@ def test_run_log_holds_every_channel_step_and_attachment(tmp_path, capsys):
     )  # fmt: skip
     assert code == 0
     printed = capsys.readouterr().out
-    assert f"log: {out}" in printed and "overshoot_pct" in printed
+    assert "overshoot_pct" in printed
+    # how to open it, as simulate says it (tests/bench/cli/test_messages.py)
+    lines = [line.strip() for line in printed.splitlines()]
+    at = lines.index(f"log: {out}")
+    assert lines[at + 1].startswith(f"view it: drillbench review {out}")
+    assert lines[at + 2] == f"Foxglove: open {out / 'run.mcap'}"
+    assert lines[at + 3].startswith("the .rrd: ") and lines[at + 3].endswith(str(out / "run.rrd"))
     assert {p.name for p in out.iterdir()} == {"run.mcap", "run.rrd"}
     log = read_log(out / "run.mcap")
     topics, meta = log["topics"], log["metadata"]
