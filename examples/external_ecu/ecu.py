@@ -117,6 +117,16 @@ class Setpoints:
                 return omega + slope * (k - step) * self.period_s
         return None
 
+    def holds(self, k: int) -> bool:
+        """Whether the sample that holds at step k has come: a later one has, or the
+        newest one at or before k is less than one sample spacing before it."""
+        steps = [step for step, _, _ in self.samples]
+        if any(step > k for step in steps):
+            return True
+        if len(steps) < 2 or steps[-1] > k:
+            return False
+        return k - steps[-1] < steps[-1] - steps[-2]
+
 
 class Ecu:
     """The ECU's loop: heartbeats, the bench's commands, one torque per measurement."""
@@ -135,6 +145,11 @@ class Ecu:
         self.cached: dict | None = None
         self.commands = 0
         self.next_hb = 0.0
+        # Lockstep (the plant's heartbeat says clock 0): a measurement waits for the
+        # set-point sample that holds at its step, so the run does not depend on when the
+        # bench's samples arrive; realtime answers at once, extrapolating.
+        self.lockstep = True
+        self.waiting: can.Message | None = None
 
     def heartbeat(self) -> None:
         values = {
@@ -172,10 +187,14 @@ class Ecu:
             values = self.wire.decode(frame)
             if values is not None:
                 self.setpoints.add(self.k if self.k is not None else self.plant_step, values)
+                if self.waiting is not None:
+                    waiting, self.waiting = self.waiting, None
+                    self.on_measurement(waiting)
         elif name == "HEARTBEAT_PLANT":
             values = self.wire.decode(frame)
             if values is not None:
                 self.plant_step = values["step"]
+                self.lockstep = values["clock"] == 0
         elif name == "PLANT_MEAS" and self.started:
             self.on_measurement(frame)
         return False
@@ -213,6 +232,9 @@ class Ecu:
             return
         values = self.wire.decode(frame, step=k)
         if values is None:
+            return
+        if self.lockstep and not self.setpoints.holds(k):
+            self.waiting = frame  # answered when its set-point comes
             return
         ref = self.setpoints.at(k)
         if ref is None:

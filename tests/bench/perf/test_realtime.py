@@ -18,7 +18,8 @@ def test_perf_realtime_reports_every_case_through_the_command_line(tmp_path, cap
     assert finished, rows  # at 100 Hz at least, a run ends
     for row in rows:
         if row not in finished:  # a node gave up: the row says why, and has no figures
-            assert row["ticks"] == 0 and row["lateness_p99_us"] != row["lateness_p99_us"]
+            # no figure: NaN in the table, null in the JSON (which has no NaN)
+            assert row["ticks"] == 0 and row["lateness_p99_us"] is None, row
     for row, (_, period_ms, _) in zip(rows, CASES, strict=True):
         if row not in finished:
             continue
