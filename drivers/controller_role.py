@@ -177,13 +177,20 @@ class ControllerRole(Role):
                 self._plant_hb = (frame.values["step"], now_ns)
 
     def _estimate(self, now_ns: int) -> float | None:
-        """Where the plant is now, in steps, from the last measurement or heartbeat."""
+        """Where the plant is now, in steps: the further of what the last measurement
+        answered and the plant's last heartbeat say.
+
+        Both lag the plant by the time their frame queued; the heartbeat carries the full
+        step, so after a plant skip longer than the counter's wrap, seen late, it is the
+        one that catches the estimate up (from the measurement alone the gap stays).
+        """
+        estimates = []
         if self.k is not None and self._last_rx_ns is not None:
-            return self.k + (now_ns - self._last_rx_ns) / self.period_ns
+            estimates.append(self.k + (now_ns - self._last_rx_ns) / self.period_ns)
         if self._plant_hb is not None:
             step, rx = self._plant_hb
-            return step + (now_ns - rx) / self.period_ns
-        return None
+            estimates.append(step + (now_ns - rx) / self.period_ns)
+        return max(estimates) if estimates else None
 
     def _resolve(self, frame: DecodedFrame, now_ns: int) -> int | None:
         """Step of a measurement, its CRC checked; ``None`` after counting why not."""

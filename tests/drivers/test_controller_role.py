@@ -227,3 +227,22 @@ def test_realtime_controller_behind_answers_only_the_newest_measurement(truth):
     finally:
         for bus in (rx, tx, tap):
             bus.shutdown()
+
+
+def test_realtime_plant_skip_past_the_wrap_seen_late_is_caught_up_by_the_heartbeat(
+    realtime_controller,
+):
+    """Seen at 1 kHz under load: the plant skipped 40 steps (an overrun) while the frames
+    queued; the last answered measurement, processed late, put the estimate 38 steps
+    behind, the next measurement lay beyond the search (a CRC fault), and so did every one
+    after it: the controller never answered again.  The plant's heartbeat carries the full
+    step: with it the estimate catches up, and the measurements keep their steps."""
+    role, answered = realtime_controller
+    role.k, role._last_rx_ns = 100, 0
+    assert role._resolve(_measurement(141), 2 * PERIOD_NS) is None  # from the measurement alone
+    assert role.port.faults.as_dict() == {"crc": 1}
+    role.handle(_plant_heartbeat(140, alive=1), PERIOD_NS)
+    for step in range(141, 150):
+        role.handle(_measurement(step), (2 + step - 141) * PERIOD_NS)
+    assert answered == list(range(141, 150))
+    assert role.port.faults.as_dict() == {"crc": 1}
