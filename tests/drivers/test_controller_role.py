@@ -3,6 +3,7 @@ placed on its own step by the wall clock and the CRC over it, whatever the sched
 
 from __future__ import annotations
 
+import random
 import uuid
 
 import can
@@ -246,3 +247,49 @@ def test_realtime_plant_skip_past_the_wrap_seen_late_is_caught_up_by_the_heartbe
         role.handle(_measurement(step), (2 + step - 141) * PERIOD_NS)
     assert answered == list(range(141, 150))
     assert role.port.faults.as_dict() == {"crc": 1}
+
+
+def _plant_under_load(seed, steps=4000, skip_p=0.05, max_skip=80, max_delay_ms=100.0):
+    """(arrival time, frame) of a 1 kHz plant under load, in the order it sent them: its
+    overruns skip 1..max_skip steps, every frame waits in one in-order queue whose delay
+    wanders up to max_delay_ms (now and then jumping: a stall); a heartbeat every 100 ms."""
+    rng = random.Random(seed)
+    period_ns = 1_000_000
+    sent, k = [], 0
+    while k < steps:
+        sent.append((k * period_ns, "meas", k))
+        k += 1 + (rng.randint(1, max_skip) if rng.random() < skip_p else 0)
+    sent += [(h * period_ns + 50_000, "hb", h) for h in range(0, steps, 100)]
+    out, delay, last = [], 0.0, 0
+    for t, kind, step in sorted(sent):
+        delay = min(max_delay_ms, max(0.0, delay + rng.gauss(0, 0.5)))
+        if rng.random() < 0.002:
+            delay = rng.uniform(0, max_delay_ms)
+        last = max(last, t + int(delay * 1e6))
+        heartbeat = _plant_heartbeat(step, alive=(step // 100) % 16)
+        out.append((last, _measurement(step) if kind == "meas" else heartbeat, step))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_realtime_controller_keeps_track_of_a_plant_under_load(seed):
+    """Overruns of up to 80 steps and queueing of up to 100 ms, at 1 kHz: every
+    measurement is placed on its own step (no CRC fault, nothing answered twice), so
+    the controller never falls more than one skip behind (with the estimate from the
+    measurements alone it lost track for good in three of these four runs)."""
+    bus = can.Bus(interface="virtual", channel=f"rt-load-{uuid.uuid4().hex[:8]}")
+    answered = []
+    try:
+        port = Port(bus, CODEC, node="controller")
+        config = ControllerConfig(period_s=0.001, clock="realtime")
+        role = ControllerRole(port, LAWS["ramp"], config, lambda m, u: answered.append(m.step))
+        meas = 0
+        for now, frame, step in _plant_under_load(seed):
+            role.handle(frame, now)
+            if frame.name == "PLANT_MEAS":
+                meas += 1
+                assert role.k == step, (step, role.k, port.faults.as_dict())
+        assert len(answered) == meas and answered == sorted(set(answered))
+        assert port.faults.as_dict() == {}
+    finally:
+        bus.shutdown()
