@@ -279,6 +279,11 @@ class _Direct:
         period = self.scenario.control_period_s
         period_ns = table.period_ns
         every, progress_every = self.every, self.progress_every
+        # the rows are made only for whom takes them: an observer, the recorder; the table
+        # alone takes the step's numbers (StepTable.step)
+        recorded = table.recorder is not None
+        rows = recorded or observer is not None
+        law, internals, advance, feed = ctrl.step, ctrl.internals, plant.step, table.step
         out = plant.output()
         k_out = 0  # `out` is the plant at t_{k_out}
         clock = time.perf_counter_ns
@@ -290,31 +295,32 @@ class _Direct:
                 if wire is None:
                     meas = measurement_from(out, truth)
                     t0 = clock()
-                    u = command = ctrl.step(meas, t)
+                    u = command = law(meas, t)
                     compute_ns = clock() - t0
                 else:
                     meas = wire.measure(out, k * period_ns)
                     t0 = clock()
-                    command = ctrl.step(meas, t)
+                    command = law(meas, t)
                     compute_ns = clock() - t0
                     u = wire.command(command, k * period_ns)
-                terms = ctrl.internals()
-                crow = ControllerRow(
-                    k, t, meas.omega_td_rad_s, meas.tau_td_nm, meas.tau_motor_nm,
-                    meas.omega_dh_rad_s, meas.disturbance_nm, command, compute_ns,
-                )  # fmt: skip
-                prow = PlantRow(
-                    k, t, out.omega_td_rad_s, out.tau_td_nm, out.omega_dh_rad_s, out.tau_motor_nm,
-                    out.disturbance_nm, out.stuck_fraction, u,
-                )  # fmt: skip
-                if observer is not None:
-                    observer(StepSample(prow, crow, terms, out, meas, plant))
-                if every and k % every == 0:
-                    table.plant(prow, profile_of(plant, k))
+                terms = internals()
+                if rows:
+                    crow = ControllerRow(
+                        k, t, meas.omega_td_rad_s, meas.tau_td_nm, meas.tau_motor_nm,
+                        meas.omega_dh_rad_s, meas.disturbance_nm, command, compute_ns,
+                    )  # fmt: skip
+                    prow = PlantRow(
+                        k, t, out.omega_td_rad_s, out.tau_td_nm, out.omega_dh_rad_s,
+                        out.tau_motor_nm, out.disturbance_nm, out.stuck_fraction, u,
+                    )  # fmt: skip
+                    if observer is not None:
+                        observer(StepSample(prow, crow, terms, out, meas, plant))
+                if recorded:
+                    table.plant(prow, profile_of(plant, k) if every and k % every == 0 else None)
                     table.controller(crow, terms)
                 else:
-                    table.step(prow, crow, terms)
-                out = plant.step(u, period)
+                    feed(k, t, out, u, compute_ns, terms)
+                out = advance(u, period)
                 k_out = k + 1
                 if progress is not None and k % progress_every == 0:
                     p = table.progress(time.monotonic() - start)

@@ -110,6 +110,27 @@ class SpilledColumns:
         if len(self._rows) >= self.block_steps:
             self._write_rows()
 
+    def put_columns(
+        self, steps: np.ndarray, table: np.ndarray, names: tuple[str, ...] | None = None
+    ) -> None:
+        """Rows ``steps`` given by column: ``table[j]`` is the j-th name's values at
+        ``steps`` (``names``, or :attr:`names` in order), as :meth:`put_many` of its rows
+        would put them, without making the rows (the rows put before go in first)."""
+        if not len(steps):
+            return
+        self._write_rows()
+        if names is None:
+            columns = list(range(table.shape[0]))
+        else:
+            columns = [self._index[n] if n in self._index else self._add(n) for n in names]
+        ks = np.asarray(steps, dtype=np.int64)
+        table = np.asarray(table, self.dtype)
+        if len(ks) > 1 and not bool(np.all(ks[1:] > ks[:-1])):  # repeats: the later wins
+            for j in range(len(ks)):
+                self._write(ks[j : j + 1], columns, table[:, j : j + 1])
+        else:
+            self._write(ks, columns, table)
+
     def _write_rows(self) -> None:
         """The rows put since the last call, into their blocks, in the order put."""
         rows, steps, shape = self._rows, self._steps, self._shape

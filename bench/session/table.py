@@ -17,7 +17,7 @@ dynamics the two torques are the same number.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from bench.session.spill import BLOCK_STEPS, SpilledColumns
 from bench.units import NS_PER_S
 from drivers.faults import IGNORED_KINDS
 
+if TYPE_CHECKING:
+    from plant_emulator.model import PlantOutput
+
 #: Plant columns kept per step, in PlantRow's names.
 _PLANT = (
     "t_s",
@@ -39,6 +42,11 @@ _PLANT = (
     "disturbance_nm",
     "stuck_fraction",
 )
+#: What :meth:`StepTable.step` keeps of a step before the law's terms: PlantRow's first
+#: nine fields (step to torque_nm, in its order), then ControllerRow's compute_ns.
+_STEP = (*PlantRow._fields[:9], "compute_ns")
+_MOTOR = _STEP.index("tau_motor_meas_nm")
+_COMPUTE = _STEP.index("compute_ns")
 #: Controller columns kept per step (the table of a controller-only run).
 _CONTROLLER = (
     "t_s",
@@ -81,14 +89,20 @@ class StepTable:
         )
         self._internals = SpilledColumns()
         self._plant_done = 0
-        self.latest: PlantRow | ControllerRow | None = None
-        self.plant_rows = 0
-        self.controller_rows = 0
+        self._latest: PlantRow | ControllerRow | None = None
+        self._plant_rows = 0
+        self._controller_rows = 0
         self._controller_done = 0
         self._reference = scenario.reference.value
-        #: Rows :meth:`step` has not put into the columns yet, and their terms' names.
-        self._step_rows: list[tuple] = []
+        #: The values of the steps :meth:`step` has not put into the columns yet, one flat
+        #: list (:data:`_STEP` then the terms' values, a step after the other), and the
+        #: terms' names; ``_extend`` is the list's bound ``extend`` (the list is cleared,
+        #: never replaced).
+        self._step_values: list[float] = []
+        self._extend = self._step_values.extend if recorder is None else _rows_wanted
         self._step_names: tuple[str, ...] = ()
+        self._step_width = len(_STEP)
+        self._step_limit = BLOCK_STEPS * self._step_width
 
     # ------------------------------------------------------------------ feed
     def plant(self, row: PlantRow, profile: Profile | None = None) -> None:
@@ -101,9 +115,9 @@ class StepTable:
         k = row.step
         self._settle(k, row.tau_motor_meas_nm)
         self._plant.put(k, row)
-        self.plant_rows += 1
+        self._plant_rows += 1
         self._plant_done = max(self._plant_done, k + 1)
-        self.latest = row
+        self._latest = row
         self._pending = row
         if profile is not None:
             self.profile(profile)
@@ -157,15 +171,15 @@ class StepTable:
         k = row.step
         if k < 0:
             return
-        if not self.plant_rows:  # only a run without a plant's rows builds its table from these
+        if not self._plant_rows:  # only a run without a plant's rows builds its table from these
             self._controller.put(k, row)
         self._compute.put(k, row)
         if terms:
             self._internals.put(k, terms)  # its values taken now
-        self.controller_rows += 1
+        self._controller_rows += 1
         self._controller_done = max(self._controller_done, k + 1)
-        if self.plant_rows == 0:
-            self.latest = row
+        if self._plant_rows == 0:
+            self._latest = row
         rec = self.recorder
         if rec is None:
             return
@@ -175,65 +189,107 @@ class StepTable:
         rec.internals(sim_ns, k, terms, row.compute_ns, recv_ns=row.received_ns)
         rec.controller_io(sim_ns, ControllerIO(*row[:8]), recv_ns=row.received_ns)
 
-    def step(self, plant: PlantRow, controller: ControllerRow, terms: Mapping[str, float]) -> None:
-        """Step k's rows as the bus-less loop has them, both at once and in step order:
-        :meth:`plant` of ``plant`` then :meth:`controller` of ``controller`` and ``terms``.
+    def step(
+        self,
+        k: int,
+        t_s: float,
+        output: PlantOutput,
+        torque_nm: float,
+        compute_ns: int,
+        terms: Mapping[str, float],
+    ) -> None:
+        """Step k of the bus-less loop in a table without a recorder, both sides at once
+        and in step order: what :meth:`plant` of its :class:`PlantRow` (``output`` the
+        plant at ``t_s``, ``torque_nm`` the torque commanded over the step) then
+        :meth:`controller` of its :class:`ControllerRow` (of which the table keeps only
+        ``compute_ns``) and ``terms`` would put, without making either row.
 
-        Without a recorder the values wait in one list, a plain tuple of numbers per step,
-        and go into the columns a block at a time (or when the table is next fed or read):
-        one append a step instead of four column writes, and nothing the garbage collector
-        has to walk again.  It runs every control step, and the loop's overhead counts
-        against the law's own time (docs/performance.md).  ``terms``' values are taken now.
+        The numbers go onto one flat list of floats and into the columns a block at a time
+        (or when the table is next fed or read, :meth:`_put_steps`): two list extends a
+        step instead of two records, a tuple and four column writes, and nothing the
+        garbage collector has to walk.  It runs every control step, and the loop's
+        overhead counts against the law's own time (docs/performance.md).  ``terms``'
+        values are taken now.  A table with a recorder is fed :meth:`plant` and
+        :meth:`controller` (the log wants the rows).
         """
-        if self.recorder is not None:
-            self.plant(plant)
-            self.controller(controller, terms)
-            return
         names = tuple(terms)
         if names != self._step_names:
             self._put_steps()
             self._step_names = names
-        # plant's fields, then compute_ns, then the terms' values
-        self._step_rows.append((*plant, controller.compute_ns, *terms.values()))
-        k = plant.step
-        self.latest = plant
-        self.plant_rows += 1
-        self.controller_rows += 1
-        self._plant_done = max(self._plant_done, k + 1)
-        self._controller_done = max(self._controller_done, k + 1)
-        if len(self._step_rows) >= BLOCK_STEPS:
+            self._step_width = len(_STEP) + len(names)
+            self._step_limit = BLOCK_STEPS * self._step_width
+        # in _STEP's order: PlantRow's first nine fields, then compute_ns; then the terms
+        self._extend(
+            (k, t_s, output.omega_td_rad_s, output.tau_td_nm, output.omega_dh_rad_s,
+             output.tau_motor_nm, output.disturbance_nm, output.stuck_fraction, torque_nm,
+             compute_ns)
+        )  # fmt: skip
+        self._extend(terms.values())
+        if len(self._step_values) >= self._step_limit:
             self._put_steps()
 
     def _put_steps(self) -> None:
         """The values :meth:`step` keeps, into the columns (what :meth:`plant` and
-        :meth:`controller` would have put, row by row)."""
-        rows = self._step_rows
-        if not rows:
+        :meth:`controller` would have put, row by row), a column at a time."""
+        values = self._step_values
+        if not values:
             return
-        self._step_rows = []
-        n = len(PlantRow._fields)
-        steps = [r[0] for r in rows]
+        n = len(values) // self._step_width
+        table = np.fromiter(values, np.float64, len(values)).reshape(n, self._step_width).T
+        values.clear()
+        steps = table[0].astype(np.int64)
         # the torque applied over each row is the next row's measured motor torque
-        motor = PlantRow._fields.index("tau_motor_meas_nm")
+        motor = table[_MOTOR]
         pending = self._pending
         if pending is not None and pending.step < steps[0]:
-            self._applied.put(pending.step, (rows[0][motor],))
-        self._applied.put_many(steps[:-1], [(r[motor],) for r in rows[1:]])
-        self._pending = PlantRow._make(rows[-1][:n])
-        self._plant.put_many(steps, [r[:n] for r in rows])
-        self._compute.put_many(steps, [(r[n],) for r in rows], ("compute_ns",))
+            self._applied.put(pending.step, (float(motor[0]),))
+        self._applied.put_columns(steps[:-1], motor[None, 1:])
+        last = table[: _MOTOR + 4, -1].tolist()  # PlantRow's first nine fields, as floats
+        self._pending = self._latest = PlantRow(int(last[0]), *last[1:])
+        self._plant.put_columns(steps, table[list(_fields(PlantRow, _PLANT))])
+        self._compute.put_columns(steps, table[_COMPUTE : _COMPUTE + 1].astype(np.int64))
         if self._step_names:
-            self._internals.put_many(steps, [r[n + 1 :] for r in rows], self._step_names)
+            self._internals.put_columns(steps, table[len(_STEP) :], self._step_names)
+        self._plant_rows += n
+        self._controller_rows += n
+        self._plant_done = max(self._plant_done, int(steps[-1]) + 1)
+        self._controller_done = max(self._controller_done, int(steps[-1]) + 1)
+
+    def _buffered(self) -> int:
+        """Steps :meth:`step` holds, not yet in the columns."""
+        return len(self._step_values) // self._step_width
 
     # ------------------------------------------------------------------ read
     @property
+    def plant_rows(self) -> int:
+        """Plant rows fed so far."""
+        return self._plant_rows + self._buffered()
+
+    @property
+    def controller_rows(self) -> int:
+        """Controller rows fed so far."""
+        return self._controller_rows + self._buffered()
+
+    @property
+    def latest(self) -> PlantRow | ControllerRow | None:
+        """The latest row: the plant's, or the controller's without any."""
+        if self._step_values:
+            last = self._step_values[-self._step_width :][: _MOTOR + 4]
+            return PlantRow(int(last[0]), *last[1:])
+        return self._latest
+
+    @property
     def done(self) -> int:
         """Steps the plant has run (the controller's, without a plant)."""
-        return self._plant_done if self.plant_rows else self._controller_done
+        if self._step_values:
+            return max(self._plant_done, int(self._step_values[-self._step_width]) + 1)
+        return self._plant_done if self._plant_rows else self._controller_done
 
     @property
     def controller_done(self) -> int:
         """Steps the law has answered (the highest step + 1)."""
+        if self._step_values:
+            return max(self._controller_done, int(self._step_values[-self._step_width]) + 1)
         return self._controller_done
 
     def progress(self, wall_s: float, frames: int = 0, faults: int = 0) -> Progress | None:
@@ -264,7 +320,7 @@ class StepTable:
         """
         self._put_steps()
         sc = self.scenario
-        if self.plant_rows:
+        if self._plant_rows:
             steps, cols = self._plant.read()
             command = cols["torque_nm"]
             applied = _at(steps, *self._applied.read())["tau_motor_nm"]
@@ -297,6 +353,10 @@ class StepTable:
             internals=internals,
             completed=completed,
         )
+
+
+def _rows_wanted(values: object) -> None:
+    raise RuntimeError("StepTable.step: a table with a recorder is fed plant() and controller()")
 
 
 def _fields(record: type, names: tuple[str, ...]) -> tuple[int, ...]:

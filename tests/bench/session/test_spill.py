@@ -72,3 +72,33 @@ def test_a_run_spilled_to_disk_gives_the_same_table(monkeypatch):
     assert whole.internals.keys() == spilled.internals.keys()
     for name in whole.internals:
         np.testing.assert_array_equal(whole.internals[name], spilled.internals[name])
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    block=st.integers(1, 16),
+    chunks=st.lists(
+        st.tuples(st.lists(st.integers(0, 3), min_size=1, max_size=30), st.booleans()),
+        max_size=6,
+    ),
+)
+def test_put_columns_is_put_many_of_its_rows(block, chunks):
+    """Columns put at once read back as the same rows put one by one (repeats: the later)."""
+    by_rows = SpilledColumns(("a",), block_steps=block)
+    by_columns = SpilledColumns(("a",), block_steps=block)
+    k = 0
+    for deltas, extra in chunks:
+        steps = []
+        for dk in deltas:
+            k += dk
+            steps.append(k)
+        names = ("a", "b") if extra else ("a",)
+        table = np.array([[float(s) + 0.5 * j for j in range(len(steps))] for s in range(2)])
+        table = table[: len(names)]
+        by_rows.put_many(steps, [tuple(row) for row in table.T.tolist()], names)
+        by_columns.put_columns(np.array(steps), table, names)
+    (steps_a, a), (steps_b, b) = by_rows.read(), by_columns.read()
+    np.testing.assert_array_equal(steps_a, steps_b)
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
