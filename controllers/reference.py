@@ -142,14 +142,19 @@ class ReferenceSchedule:
                 raise ConfigError("reference steps must be in time order (at_s increasing)")
         levels = [self.initial_rad_s, *(s.to_rad_s for s in self.steps)]
         self._deltas = tuple(b - a for a, b in itertools.pairwise(levels))
+        # (at_s, ramp_s, delta) per change: what value() reads, without an attribute lookup
+        # (it runs a few times every control step, and once per row of a run's table)
+        self._plan = tuple(
+            (s.at_s, s.ramp_s, d) for s, d in zip(self.steps, self._deltas, strict=True)
+        )
 
     def value(self, t_s: float) -> float:
         """Reference speed at time ``t_s``, rad/s."""
         w = self.initial_rad_s
-        for step, delta in zip(self.steps, self._deltas, strict=True):
-            if t_s <= step.at_s:
+        for at_s, ramp_s, delta in self._plan:
+            if t_s <= at_s:
                 break
-            w += delta * (1.0 if step.ramp_s == 0 else mollifier((t_s - step.at_s) / step.ramp_s))
+            w += delta * (1.0 if ramp_s == 0 else mollifier((t_s - at_s) / ramp_s))
         return w
 
     def derivative(self, t_s: float, order: int = 1) -> float:

@@ -21,6 +21,8 @@ import numpy as np
 
 #: Steps per block (82 s at 100 Hz): a run shorter than two blocks never touches the disk.
 BLOCK_STEPS = 8192
+#: Steps a block holds when it is made (it grows, doubling, to :data:`BLOCK_STEPS`).
+FIRST_CAPACITY = 256
 
 
 class SpilledColumns:
@@ -64,13 +66,33 @@ class SpilledColumns:
         self._steps: list[int] = []
         self._shape: int | tuple[str, ...] | None = None
 
-    def _new_block(self, b: int) -> np.ndarray:
-        block = np.full((len(self.names), self.block_steps), self.fill, self.dtype)
-        self._blocks[b] = block
-        self._filled[b] = np.zeros(self.block_steps, dtype=bool)
-        for old in [x for x in self._blocks if x < b - 1]:
-            self._spill(old)
-        return block
+    def _block(self, b: int, need: int) -> np.ndarray:
+        """Block ``b``, made or grown to hold its first ``need`` steps (blocks older than
+        the last two go to disk).
+
+        A block holds as many steps as it was given so far (at least
+        :data:`FIRST_CAPACITY`, doubling, at most :attr:`block_steps`), not a whole block
+        from the start: a short run touches the memory it fills, not 8192 steps of every
+        column (the page faults of a fresh ``np.full`` of a block, 19 columns × 64 kB,
+        cost a 2000-step run 0.5-0.8 µs a step, docs/performance.md).
+        """
+        block = self._blocks.get(b)
+        if block is not None and block.shape[1] >= need:
+            return block
+        size = min(self.block_steps, max(FIRST_CAPACITY, 1 << (need - 1).bit_length()))
+        if block is not None:
+            size = max(size, min(self.block_steps, 2 * block.shape[1]))
+        grown = np.full((len(self.names), size), self.fill, self.dtype)
+        filled = np.zeros(size, dtype=bool)
+        if block is not None:
+            grown[:, : block.shape[1]] = block
+            filled[: block.shape[1]] = self._filled[b]
+        self._blocks[b] = grown
+        self._filled[b] = filled
+        if block is None:
+            for old in [x for x in self._blocks if x < b - 1]:
+                self._spill(old)
+        return grown
 
     def put(self, k: int, values: Mapping[str, float] | tuple[float, ...]) -> None:
         """Row ``k``: a value per name (a tuple in :attr:`names` order, or a mapping).
@@ -154,21 +176,27 @@ class SpilledColumns:
 
     def _write(self, ks: np.ndarray, columns: list[int], table: np.ndarray) -> None:
         blocks, index = np.divmod(ks, self.block_steps)
-        for b in sorted(set(blocks.tolist())):
+        first = int(blocks.min())
+        for b in [first] if first == blocks.max() else sorted(set(blocks.tolist())):
             if b < self._first_in_memory:
                 continue  # already on disk: a row this late is dropped (see the docstring)
-            if b not in self._blocks:
-                self._new_block(b)
             here = blocks == b
             i = index[here]
-            self._blocks[b][np.ix_(columns, i)] = table[:, here]
-            self._filled[b][i] = True
+            block = self._block(b, int(i.max()) + 1)
+            values = table if len(i) == len(ks) else table[:, here]
+            lo = int(i[0])
+            if len(i) > 1 and bool(np.all(np.diff(i) == 1)):  # consecutive steps: a slice
+                block[columns, lo : lo + len(i)] = values
+                self._filled[b][lo : lo + len(i)] = True
+            else:
+                block[np.ix_(columns, i)] = values
+                self._filled[b][i] = True
 
     def _add(self, name: str) -> int:
         self._index[name] = len(self.names)
         self.names.append(name)
         for b, block in self._blocks.items():
-            extra = np.full((1, self.block_steps), self.fill, self.dtype)
+            extra = np.full((1, block.shape[1]), self.fill, self.dtype)
             self._blocks[b] = np.vstack([block, extra])
         return self._index[name]
 
@@ -177,6 +205,13 @@ class SpilledColumns:
             # lives as long as the table (closed by close(), or removed with the process)
             self._file = tempfile.TemporaryFile(prefix="drillbench-table-")  # noqa: SIM115
         block, filled = self._blocks.pop(b), self._filled.pop(b)
+        if block.shape[1] < self.block_steps:  # a block not grown to its size: on disk it is
+            whole = np.full((block.shape[0], self.block_steps), self.fill, self.dtype)
+            whole[:, : block.shape[1]] = block
+            block, filled = (
+                whole,
+                np.concatenate([filled, np.zeros(self.block_steps - len(filled), dtype=bool)]),
+            )
         offset = self._file.seek(0, 2)
         self._file.write(filled.tobytes())
         self._file.write(np.ascontiguousarray(block).tobytes())

@@ -8,18 +8,30 @@ from controllers.base import Measurement
 from drivers.impairments import LinkImpairments
 from plant_emulator.model import PlantOutput
 
+_new = tuple.__new__
+#: Measurement's default for the truth fields a surface-only law is not given.
+_NAN = Measurement._field_defaults["omega_dh_rad_s"]
+
 
 def measurement_from(output: PlantOutput, truth: bool) -> Measurement:
     """What a controller sees of a plant output; the truth fields only if ``truth``."""
+    # tuple.__new__ on the five values makes the same named tuple as Measurement(...) does
+    # (what its _make does), without the generated __new__'s Python frame: it runs every
+    # control step (0.15-0.2 µs of ~0.33, docs/performance.md)
     if truth:
-        return Measurement(
-            output.omega_td_rad_s,
-            output.tau_td_nm,
-            output.tau_motor_nm,
-            output.omega_dh_rad_s,
-            output.disturbance_nm,
+        return _new(
+            Measurement,
+            (
+                output.omega_td_rad_s,
+                output.tau_td_nm,
+                output.tau_motor_nm,
+                output.omega_dh_rad_s,
+                output.disturbance_nm,
+            ),
         )
-    return Measurement(output.omega_td_rad_s, output.tau_td_nm, output.tau_motor_nm)
+    return _new(
+        Measurement, (output.omega_td_rad_s, output.tau_td_nm, output.tau_motor_nm, _NAN, _NAN)
+    )
 
 
 class WireLoop:

@@ -44,12 +44,13 @@ def _biquad(
     """One pass of the biquad (direct form II transposed) from state ``(z0, z1)``."""
     b0, b1, b2 = b
     a1, a2 = a
-    out = []
+    out: list[float] = []
+    append = out.append  # a sample of the run each: the bound method looked up once
     for v in x:
         y = b0 * v + z0
         z0 = b1 * v - a1 * y + z1
         z1 = b2 * v - a2 * y
-        out.append(y)
+        append(y)
     return out
 
 

@@ -3,26 +3,37 @@ what was put, whatever the block size."""
 
 from __future__ import annotations
 
+from unittest import mock
+
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench.config import load_scenario
+from bench.session import spill
 from bench.session.loop import simulate
-from bench.session.spill import SpilledColumns
+from bench.session.spill import FIRST_CAPACITY, SpilledColumns
 
 
 @settings(max_examples=60, deadline=None)
 @given(
-    block=st.integers(1, 16),
+    block=st.integers(1, 40),
     rows=st.lists(
         st.tuples(st.integers(0, 3), st.floats(allow_nan=False), st.booleans()),
         min_size=0,
         max_size=200,
     ),
 )
-def test_reads_back_what_was_put_in_step_order(block, rows):
-    """Steps advance by 0-3 (a repeated step overwrites); a column may appear late."""
+@pytest.mark.parametrize("first", [1, FIRST_CAPACITY])
+def test_reads_back_what_was_put_in_step_order(first, block, rows):
+    """Steps advance by 0-3 (a repeated step overwrites); a column may appear late.  With
+    ``first`` 1 a block grows while it fills (from 1 step, doubling, to ``block``)."""
+    with mock.patch.object(spill, "FIRST_CAPACITY", first):
+        _reads_back_what_was_put(block, rows)
+
+
+def _reads_back_what_was_put(block, rows):
     cols = SpilledColumns(("a",), block_steps=block)
     want: dict[int, dict[str, float]] = {}
     k = 0
@@ -84,6 +95,11 @@ def test_a_run_spilled_to_disk_gives_the_same_table(monkeypatch):
 )
 def test_put_columns_is_put_many_of_its_rows(block, chunks):
     """Columns put at once read back as the same rows put one by one (repeats: the later)."""
+    with mock.patch.object(spill, "FIRST_CAPACITY", 2):
+        _put_columns_is_put_many(block, chunks)
+
+
+def _put_columns_is_put_many(block, chunks):
     by_rows = SpilledColumns(("a",), block_steps=block)
     by_columns = SpilledColumns(("a",), block_steps=block)
     k = 0
