@@ -170,9 +170,34 @@ class ReferenceSchedule:
         return total
 
     def values(self, t_s: np.ndarray) -> np.ndarray:
-        """Vectorised :meth:`value` for an array of times, rad/s."""
-        times = np.ravel(np.asarray(t_s, dtype=np.float64)).tolist()  # floats, not numpy scalars
-        return np.array([self.value(t) for t in times]).reshape(np.shape(t_s))
+        """Vectorised :meth:`value` for an array of times, rad/s.
+
+        :meth:`value` of each time, except where its answer is known without the loop
+        (the same number): up to the first change the initial speed, and where every
+        change is over (each factor exactly 1.0) the last level.
+        """
+        times = np.ravel(np.asarray(t_s, dtype=np.float64))
+        out = np.full(times.shape, self.initial_rad_s)
+        if self._plan:
+            busy = ~(times <= self._plan[0][0])  # NaN too: value() says what it gives
+            over = np.ones(times.shape, dtype=bool)
+            for at_s, ramp_s, _ in self._plan:
+                with np.errstate(invalid="ignore"):
+                    done = (times > at_s) & (ramp_s == 0 or (times - at_s) / ramp_s >= 1.0)
+                over &= done
+            if over.any():
+                out[over] = self._final_rad_s()
+            rest = busy & ~over
+            # floats, not numpy scalars
+            out[rest] = [self.value(t) for t in times[rest].tolist()]
+        return out.reshape(np.shape(t_s))
+
+    def _final_rad_s(self) -> float:
+        """:meth:`value` once every change is over: the same sums, each factor 1.0."""
+        w = self.initial_rad_s
+        for _, _, delta in self._plan:
+            w += delta * 1.0
+        return w
 
     def changes(self) -> list[tuple[float, float, float, float]]:
         """``(start_s, ramp_s, target_rad_s, delta_rad_s)`` per change, for the metrics."""

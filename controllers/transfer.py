@@ -316,9 +316,9 @@ def friction_torque_nm(string: StringParams, static: bool) -> float:
     mu = f.mu_static if static else f.mu_kinetic
     total = 0.0
     depths = string.junction_depths_m
+    md = np.asarray(f.normal_force.md_m, dtype=float)  # once, not a Python loop a section
     for section, top, bottom in zip(string.sections, depths[:-1], depths[1:], strict=True):
-        inner = [m for m in f.normal_force.md_m if top < m < bottom]
-        x = np.array([top, *inner, bottom])
+        x = np.concatenate(([top], md[(md > top) & (md < bottom)], [bottom]))
         fn = f.normal_force.at(x)
         total += section.outer_radius_m * mu * float(np.sum(0.5 * (fn[1:] + fn[:-1]) * np.diff(x)))
     return total

@@ -365,7 +365,13 @@ def _fields(record: type, names: tuple[str, ...]) -> tuple[int, ...]:
 
 
 def _at(steps: np.ndarray, have: np.ndarray, cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """``cols`` (given at the steps ``have``) at ``steps``: NaN, or 0 for integers, elsewhere."""
+    """``cols`` (given at the steps ``have``) at ``steps``: NaN, or 0 for integers, elsewhere.
+
+    ``cols`` as they are where ``have`` is ``steps`` (every row has them: the usual case);
+    the columns of :meth:`SpilledColumns.read` are the caller's own copies.
+    """
+    if len(have) == len(steps) and np.array_equal(have, steps):
+        return dict(cols)
     pos = np.minimum(np.searchsorted(have, steps), max(len(have) - 1, 0))
     hit = (have[pos] == steps) if len(have) else np.zeros(len(steps), dtype=bool)
     out = {}
