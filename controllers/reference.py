@@ -142,14 +142,19 @@ class ReferenceSchedule:
                 raise ConfigError("reference steps must be in time order (at_s increasing)")
         levels = [self.initial_rad_s, *(s.to_rad_s for s in self.steps)]
         self._deltas = tuple(b - a for a, b in itertools.pairwise(levels))
+        # (at_s, ramp_s, delta) per change: what value() reads, without an attribute lookup
+        # (it runs a few times every control step, and once per row of a run's table)
+        self._plan = tuple(
+            (s.at_s, s.ramp_s, d) for s, d in zip(self.steps, self._deltas, strict=True)
+        )
 
     def value(self, t_s: float) -> float:
         """Reference speed at time ``t_s``, rad/s."""
         w = self.initial_rad_s
-        for step, delta in zip(self.steps, self._deltas, strict=True):
-            if t_s <= step.at_s:
+        for at_s, ramp_s, delta in self._plan:
+            if t_s <= at_s:
                 break
-            w += delta * (1.0 if step.ramp_s == 0 else mollifier((t_s - step.at_s) / step.ramp_s))
+            w += delta * (1.0 if ramp_s == 0 else mollifier((t_s - at_s) / ramp_s))
         return w
 
     def derivative(self, t_s: float, order: int = 1) -> float:
@@ -165,9 +170,34 @@ class ReferenceSchedule:
         return total
 
     def values(self, t_s: np.ndarray) -> np.ndarray:
-        """Vectorised :meth:`value` for an array of times, rad/s."""
-        times = np.ravel(np.asarray(t_s, dtype=np.float64)).tolist()  # floats, not numpy scalars
-        return np.array([self.value(t) for t in times]).reshape(np.shape(t_s))
+        """Vectorised :meth:`value` for an array of times, rad/s.
+
+        :meth:`value` of each time, except where its answer is known without the loop
+        (the same number): up to the first change the initial speed, and where every
+        change is over (each factor exactly 1.0) the last level.
+        """
+        times = np.ravel(np.asarray(t_s, dtype=np.float64))
+        out = np.full(times.shape, self.initial_rad_s)
+        if self._plan:
+            busy = ~(times <= self._plan[0][0])  # NaN too: value() says what it gives
+            over = np.ones(times.shape, dtype=bool)
+            for at_s, ramp_s, _ in self._plan:
+                with np.errstate(invalid="ignore"):
+                    done = (times > at_s) & (ramp_s == 0 or (times - at_s) / ramp_s >= 1.0)
+                over &= done
+            if over.any():
+                out[over] = self._final_rad_s()
+            rest = busy & ~over
+            # floats, not numpy scalars
+            out[rest] = [self.value(t) for t in times[rest].tolist()]
+        return out.reshape(np.shape(t_s))
+
+    def _final_rad_s(self) -> float:
+        """:meth:`value` once every change is over: the same sums, each factor 1.0."""
+        w = self.initial_rad_s
+        for _, _, delta in self._plan:
+            w += delta * 1.0
+        return w
 
     def changes(self) -> list[tuple[float, float, float, float]]:
         """``(start_s, ramp_s, target_rad_s, delta_rad_s)`` per change, for the metrics."""
