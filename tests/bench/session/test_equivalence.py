@@ -74,12 +74,17 @@ def test_50_ms_latency_delays_every_command_by_exactly_five_steps(tmp_path):
     rows = np.genfromtxt(csv, delimiter=",", names=True)
     applied = rows["tau_motor_nm"]
     log = read_log(out / "run.mcap")
-    # The commands as they went on the bus, by step (seq_echo unwrapped in log time order).
-    sent = sorted(
-        (m.log_time, d.torque) for m, d in log["topics"][TOPICS["decoded"] + "TORQUE_CMD"]
-    )
-    commands = [torque for _, torque in sent]
-    assert len(commands) == len(applied) == 2500
+    # The commands as they went on the bus, by step (seq_echo is the step: 2500 < 2**16).
+    # A busy machine makes the lockstep plant ask a step again, and the controller resends
+    # that step's command: the same torque, once more on the bus.
+    by_step: dict[int, list[float]] = {}
+    sent = sorted(log["topics"][TOPICS["decoded"] + "TORQUE_CMD"], key=lambda e: e[0].log_time)
+    for _, d in sent:
+        by_step.setdefault(d.seq_echo, []).append(d.torque)
+    assert sorted(by_step) == list(range(2500))
+    assert all(len(set(torques)) == 1 for torques in by_step.values())
+    commands = [by_step[k][0] for k in range(2500)]
+    assert len(applied) == 2500
     assert np.all(applied[:5] == 0.0)
     np.testing.assert_array_equal(applied[5:], commands[:-5])
     assert max(abs(c) for c in commands) > 1000.0  # the controller was driving
