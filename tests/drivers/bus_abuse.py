@@ -345,12 +345,20 @@ MODES: dict[str, Callable[[RawClient, Codec, threading.Event], None]] = {
 _URL = re.compile(rb"ws://(127\.0\.0\.1):(\d+)/")
 
 
-def _after(frame: str | None, mode: str) -> Callable[[RawClient, Codec, threading.Event], None]:
+def _after(
+    frame: str | None, mode: str, fired: threading.Event | None = None
+) -> Callable[[RawClient, Codec, threading.Event], None]:
     """``mode``, once the client has seen ``frame`` go by (the run is going: every id of
-    its nodes has been sent); at once without one."""
+    its nodes has been sent); at once without one.  ``fired`` is set as the mode starts."""
     act = MODES[mode]
+
+    def now(client: RawClient, codec: Codec, stop: threading.Event) -> None:
+        if fired is not None:
+            fired.set()
+        act(client, codec, stop)
+
     if frame is None:
-        return act
+        return now
 
     def later(client: RawClient, codec: Codec, stop: threading.Event) -> None:
         want = codec.frame_id(frame)
@@ -362,7 +370,7 @@ def _after(frame: str | None, mode: str) -> Callable[[RawClient, Codec, threadin
             except (ConnectionError, OSError):
                 return
             if arb == want:
-                act(client, codec, stop)
+                now(client, codec, stop)
                 return
 
     return later
@@ -372,7 +380,8 @@ def aim(mode: str, command: list[str], *, after_s: float, timeout_s: float,
         term_after_s: float | None = None,
         after_frame: str | None = None) -> dict[str, Any]:  # fmt: skip
     """Run ``command``, aim ``mode`` at its relay ``after_s`` after the bus is up (and, with
-    ``after_frame``, once that frame has gone by)."""
+    ``after_frame``, once that frame has gone by); with ``term_after_s``, SIGTERM that long
+    after the mode began."""
     started = time.monotonic()
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     assert proc.stdout is not None
@@ -384,6 +393,8 @@ def aim(mode: str, command: list[str], *, after_s: float, timeout_s: float,
     fd = proc.stdout.fileno()
     client: RawClient | None = None
     aimed_at: float | None = None
+    fired = threading.Event()  # the mode has begun
+    fired_at: float | None = None
     try:
         while True:
             elapsed = time.monotonic() - started
@@ -405,12 +416,18 @@ def aim(mode: str, command: list[str], *, after_s: float, timeout_s: float,
                     client = RawClient(m.group(1).decode(), int(m.group(2)))
                     codec = Codec()
                     worker = threading.Thread(
-                        target=_after(after_frame, mode), args=(client, codec, stop), daemon=True
+                        target=_after(after_frame, mode, fired),
+                        args=(client, codec, stop),
+                        daemon=True,
                     )
                     worker.start()
                     aimed_at = time.monotonic()
-            if (term_after_s is not None and not termed and client is not None
-                    and time.monotonic() - aimed_at > term_after_s):  # fmt: skip
+            if fired.is_set() and fired_at is None:
+                fired_at = time.monotonic()
+            # SIGTERM ``term_after_s`` after the mode began (not after the client joined:
+            # on a busy machine the run may not have started by then)
+            if (term_after_s is not None and not termed and fired_at is not None
+                    and time.monotonic() - fired_at > term_after_s):  # fmt: skip
                 termed = True
                 proc.send_signal(signal.SIGTERM)
         proc.wait()
@@ -428,6 +445,7 @@ def aim(mode: str, command: list[str], *, after_s: float, timeout_s: float,
         "wall_s": round(time.monotonic() - started, 2),
         "killed_by_harness": killed,
         "sigterm_sent": termed,
+        "mode_fired": fired.is_set(),
         "tracebacks": text.count("Traceback"),
         "tail": text.strip().splitlines()[-6:],
     }

@@ -125,8 +125,9 @@ def test_sigterm_ends_a_run_under_a_flood_of_its_own_ids(tmp_path):
         term_after_s=1.0,
         timeout_s=scaled(90),
     )
-    assert report["sigterm_sent"] and not report["killed_by_harness"], report
-    assert report["exit"] == 143, report
+    # the flood began once a command went by (the run was going), SIGTERM a second later
+    assert report["mode_fired"] and report["sigterm_sent"], report
+    assert not report["killed_by_harness"] and report["exit"] == 143, report
     assert report["tracebacks"] == 0, report
     log = read_log(out / "run.mcap")
     assert log["metadata"]["drillbench.result"]["status"] == "interrupted"
