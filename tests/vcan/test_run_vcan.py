@@ -97,7 +97,7 @@ def test_candump_and_cantools_decode_a_live_run(tmp_path):
                 assert time.monotonic() < deadline, "candump never showed the probe"
                 bus.send(can.Message(arbitration_id=0x7A0, is_extended_id=False, data=b"PROBE"))
                 time.sleep(0.2)
-        log = _run(tmp_path, "ztorque_ff")
+        log = _run(tmp_path, "softtorque")  # a second law; cheap to build under emulation
     finally:
         dump.terminate()
         dump.wait(20)
