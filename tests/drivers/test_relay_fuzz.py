@@ -38,6 +38,7 @@ from drivers.relay_messages import (
 )
 from drivers.remote_relay import RelayLimits, RelayServerThread
 from tests.drivers.bus_abuse import RawClient, flood_blob, kill_events
+from tests.timing import scaled
 
 #: Inputs of the seeded run (the issue asks for at least 1000).
 FUZZ_INPUTS = 5000
@@ -413,6 +414,12 @@ def test_a_flooding_client_is_held_to_its_rate_and_the_members_frames_get_throug
         t0 = time.monotonic()
         worker.start()
         try:
+            # the flood past its burst (on a loaded machine the flooding thread may need a
+            # while to send that much), then the members' frames while it is held back
+            deadline = t0 + scaled(60)
+            while relay.stats()["throttled"] == 0:
+                assert time.monotonic() < deadline, "the flood was never throttled"
+                time.sleep(0.01)
             for n in range(20):  # each probe queues behind at most the flood's share
                 _probe(a, b, 100 + n)
             stats = relay.stats()
