@@ -105,13 +105,17 @@ class SpilledColumns:
         else:
             shape = tuple(values)
             values = tuple(values.values())
-        if shape != self._shape:
-            self._write_rows()
-            self._shape = shape
+        self._take_shape(shape)
         self._rows.append(values)
         self._steps.append(k)
         if len(self._rows) >= self.block_steps:
             self._write_rows()
+
+    def _take_shape(self, shape: int | tuple[str, ...]) -> None:
+        """Rows of another shape from here on: the rows held so far go into their block."""
+        if shape != self._shape:
+            self._write_rows()
+            self._shape = shape
 
     def put_many(
         self, steps: Sequence[int], rows: Sequence[tuple], names: tuple[str, ...] | None = None
@@ -123,10 +127,7 @@ class SpilledColumns:
         """
         if not rows:
             return
-        shape = names if names is not None else len(rows[0])
-        if shape != self._shape:
-            self._write_rows()
-            self._shape = shape
+        self._take_shape(names if names is not None else len(rows[0]))
         self._rows.extend(rows)
         self._steps.extend(steps)
         if len(self._rows) >= self.block_steps:
