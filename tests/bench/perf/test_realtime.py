@@ -24,8 +24,10 @@ def test_perf_realtime_reports_every_case_through_the_command_line(tmp_path, cap
         if row not in finished:
             continue
         expected = row["sim_s"] * 1000.0 / period_ms  # deadlines in the run
-        # every deadline is either woken up for or counted as skipped
-        assert 0.9 * expected <= row["ticks"] + row["overruns"] <= expected + 2, row
+        # every deadline is either woken up for or counted as skipped (the last wake-up,
+        # if late, may skip past the run's end: no upper bound on the sum)
+        assert 0.9 * expected <= row["ticks"] + row["overruns"], row
+        assert row["ticks"] <= expected + 2, row
         assert 0.0 <= row["lateness_p50_us"] <= row["lateness_p99_us"] <= row["lateness_max_us"]
         # an overrun at 1 kHz is a wake-up at least 1 ms late
         late = row["lateness_max_us"] > 1000.0 or (row["overruns"] > 0 and period_ms <= 1.0)
