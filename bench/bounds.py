@@ -171,6 +171,7 @@ METRIC_RANGES: Mapping[str, tuple[float, float]] = {
     "overshoot_pct": (0.0, math.inf),
     "settling_time_s": (0.0, math.inf),
     "residual_osc_rpm": (0.0, math.inf),
+    "plateau_offset_rpm": (0.0, math.inf),
     "stick_slip_events": (0.0, math.inf),
     "peak_torque_nm": (0.0, math.inf),
     "rms_torque_nm": (0.0, math.inf),

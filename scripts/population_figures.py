@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 from collections import Counter, defaultdict
 from itertools import pairwise
@@ -27,12 +28,15 @@ EFFORT = ("torque_limit_fraction", "torque_hf_pp_nm", "torque_rate_rms_nm_s")
 
 
 def cause(case: dict) -> str:
-    """Why a case failed: the first of error, stick-slip, residual, effort ("" if it passed)."""
+    """Why a case failed: the first of error, stick-slip, offset (the bit off the plan:
+    stuck, or at the wrong speed), residual, effort ("" if it passed)."""
     if case["status"] != "completed":
         return "error"
     bad = {c["metric"] for c in case["checks"] if not c["ok"]}
     if "stick_slip_events" in bad:
         return "stick-slip"
+    if "plateau_offset_rpm" in bad:
+        return "offset"
     if "residual_osc_rpm" in bad:
         return "residual"
     if bad & set(EFFORT):
@@ -52,9 +56,9 @@ def tables(cases: list[dict]) -> str:
         row["causes"][why or "pass"] += 1
     header = (
         "| law | rejection | wells | pass (with effort) | pass (without effort) | "
-        "stick-slip | residual | effort only | error |"
+        "stick-slip | off the plan | residual | effort only | error |"
     )
-    lines = [header, "|---|---|---|---|---|---|---|---|---|"]
+    lines = [header, "|---|---|---|---|---|---|---|---|---|---|"]
     for law in LAWS:
         for dr in (False, True):
             row = rows.get((law, dr))
@@ -63,7 +67,7 @@ def tables(cases: list[dict]) -> str:
             n, c = row["n"], row["causes"]
             lines.append(
                 f"| {law} | {'on' if dr else 'off'} | {n} | {row['pass'] / n:.0%} | "
-                f"{row['plain'] / n:.0%} | {c['stick-slip']} | {c['residual']} | "
+                f"{row['plain'] / n:.0%} | {c['stick-slip']} | {c['offset']} | {c['residual']} | "
                 f"{c['effort']} | {c['error']} |"
             )
     return "\n".join(lines)
@@ -91,7 +95,25 @@ BINS = {
     "t_tot_s": (1.0, 1.5),
     "breakaway_ratio": (0.25, 0.5),
     "first_rpm": (80.0, 120.0),
+    "release_surge_ratio": (1.0, 2.5),
 }
+
+
+def surge_ratio(well: dict) -> float:
+    """The release's speed swing against the first plateau: ``(T_s − T_k)/(ζ₁·Ω₁)``.
+
+    At the release the string's torque drops from the static to the kinetic friction, a
+    wave of speed ``(T_s − T_k)/ζ`` that swings the bit about the plan's speed; above 1
+    the first back-swing reaches zero unless something damps it before the top drive
+    can hear of it (docs/background/population.md, "A class the laws cannot hold").
+    """
+    swing = (float(well["static_nm"]) - float(well["kinetic_nm"])) / float(well["zeta_top_nms"])
+    return swing / (float(well["first_rpm"]) * math.pi / 30.0)
+
+
+def column_value(well: dict, column: str) -> float:
+    """A ``wells.csv`` column, or the derived ``release_surge_ratio``."""
+    return surge_ratio(well) if column == "release_surge_ratio" else float(well[column])
 
 
 def by_bins(cases: list[dict], wells: dict[str, dict], column: str) -> str:
@@ -104,7 +126,7 @@ def by_bins(cases: list[dict], wells: dict[str, dict], column: str) -> str:
     count: dict[tuple[str, int], list[int]] = defaultdict(lambda: [0, 0])
     for case in cases:
         if case["disturbance_rejection"]:
-            value = float(wells[case["scenario"]][column])
+            value = column_value(wells[case["scenario"]], column)
             cell = count[(case["controller"], sum(value >= e for e in edges))]
             cell[0] += cause(case) == ""
             cell[1] += 1
@@ -116,7 +138,42 @@ def by_bins(cases: list[dict], wells: dict[str, dict], column: str) -> str:
     return "\n".join(lines)
 
 
-def figure(cases: list[dict], wells: dict[str, dict], out: Path) -> Path:
+def stiff_pi_physics(cases: list[dict], wells: dict[str, dict]) -> str:
+    """Where the stiff PI (no rejection) sticks: velocity weakening or not, by plan speed."""
+    groups: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0])
+    for case in cases:
+        if case["controller"] != "stiff_pi" or case["disturbance_rejection"]:
+            continue
+        well = wells[case["scenario"]]
+        weak = float(well["mu_kinetic"]) < float(well["mu_static"])
+        speed = "first plateau < 120 rpm" if float(well["first_rpm"]) < 120 else "≥ 120 rpm"
+        cell = groups[("μk < μs" if weak else "μk = μs", speed)]
+        cell[0] += case["status"] == "completed" and case["metrics"]["stick_slip_events"] > 0
+        cell[1] += 1
+    if not groups:
+        return ""
+    lines = ["| stiff_pi, no rejection | first plateau < 120 rpm | ≥ 120 rpm |", "|---|---|---|"]
+    for weak in ("μk < μs", "μk = μs"):
+        cells = [groups.get((weak, sp), [0, 0]) for sp in ("first plateau < 120 rpm", "≥ 120 rpm")]
+        lines.append(
+            f"| {weak}: wells with stick-slip | "
+            + " | ".join(f"{k}/{n}" if n else "-" for k, n in cells)
+            + " |"
+        )
+    return "\n".join(lines)
+
+
+#: The figures: file, x column and label, y column and label (log x where the column spans decades).
+FIGURES = (
+    ("where.png", "breakaway_ratio", "static break-away / torque limit", "t_tot_s",
+     "transport time t_tot (s)", False),
+    ("surge.png", "release_surge_ratio", "release surge (T_s − T_k)/(ζ₁·Ω₁)", "first_rpm",
+     "first plateau (rpm)", True),
+)  # fmt: skip
+
+
+def figure(cases: list[dict], wells: dict[str, dict], out: Path, spec: tuple = FIGURES[0]) -> Path:
+    name, xcol, xlabel, ycol, ylabel, logx = spec
     import matplotlib
 
     matplotlib.use("Agg")
@@ -125,6 +182,7 @@ def figure(cases: list[dict], wells: dict[str, dict], out: Path) -> Path:
     style = {
         "": ("o", "tab:green", "pass"),
         "stick-slip": ("x", "tab:red", "stick-slip"),
+        "offset": ("v", "tab:brown", "off the plan (stuck)"),
         "residual": ("^", "tab:orange", "residual ≥ 5 rpm"),
         "effort": ("s", "tab:purple", "torque effort only"),
         "error": ("*", "black", "error"),
@@ -145,8 +203,11 @@ def figure(cases: list[dict], wells: dict[str, dict], out: Path) -> Path:
             passed += len(pts) if why == "" else 0
             if pts:
                 ax.scatter(
-                    [float(w["breakaway_ratio"]) for w in pts],
-                    [float(w["t_tot_s"]) for w in pts],
+                    [
+                        max(column_value(w, xcol), 1e-2) if logx else column_value(w, xcol)
+                        for w in pts
+                    ],
+                    [column_value(w, ycol) for w in pts],
                     marker=marker,
                     c=color,
                     s=28,
@@ -154,18 +215,21 @@ def figure(cases: list[dict], wells: dict[str, dict], out: Path) -> Path:
                 )
         ax.set_title(f"{law} + DR: {passed}/{len(shown)} pass", fontsize=10)
         ax.grid(alpha=0.3)
+        if logx:
+            ax.set_xscale("log")
+            ax.axvline(1.0, color="grey", lw=0.8, ls="--")
     for ax in axes.flat[max(0, len(laws) - 3) : len(laws)]:
-        ax.set_xlabel("static break-away / torque limit")
+        ax.set_xlabel(xlabel)
         ax.xaxis.set_tick_params(labelbottom=True)
     for ax in axes[:, 0]:
-        ax.set_ylabel("transport time t_tot (s)")
+        ax.set_ylabel(ylabel)
     handles = {}
     for ax in axes.flat:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             handles.setdefault(lab, h)
     fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles))
     fig.tight_layout(rect=(0, 0.6 / (3.9 * rows + 0.6), 1, 1))
-    path = out / "where.png"
+    path = out / name
     fig.savefig(path, dpi=90)
     return path
 
@@ -183,10 +247,12 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     parts = [tables(cases), by_shape(cases, wells)]
     parts += [by_bins(cases, wells, column) for column in BINS]
-    text = "\n\n".join(parts)
+    parts.append(stiff_pi_physics(cases, wells))
+    text = "\n\n".join(part for part in parts if part)
     (args.out / "success.md").write_text(text + "\n")
     print(text)
-    print(figure(cases, wells, args.out))
+    for spec in FIGURES:
+        print(figure(cases, wells, args.out, spec))
     return 0
 
 

@@ -36,6 +36,7 @@ COLUMNS = (
     ("overshoot_pct", "overshoot %", "{:.1f}"),
     ("settling_time_s", "settling s", "{:.1f}"),
     ("residual_osc_rpm", "residual rpm", "{:.2f}"),
+    ("plateau_offset_rpm", "offset rpm", "{:.2f}"),
     ("stick_slip_events", "stick-slip", "{:d}"),
     ("peak_torque_nm", "peak kN·m", "{:.1f}"),
     ("rms_torque_nm", "RMS kN·m", "{:.1f}"),

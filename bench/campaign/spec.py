@@ -76,6 +76,7 @@ METRICS = (
     "overshoot_pct",
     "settling_time_s",
     "residual_osc_rpm",
+    "plateau_offset_rpm",
     "stick_slip_events",
     "peak_torque_nm",
     "rms_torque_nm",

@@ -14,8 +14,9 @@
 # first torsional mode, as the paper's does on its own string (the rule and its numbers
 # are in each well file's header; docs/background/population.md "The time plan").
 #
-# Every law runs with its defaults.  The criteria are the issue's pass (no stick-slip
-# event, less than 5 rpm peak-to-peak on each plateau) and the drive's effort: at the
+# Every law runs with its defaults.  The criteria are the pass (no stick-slip event, less
+# than 5 rpm peak-to-peak on each plateau, the plateau's mean within 5 rpm of the plan: a
+# bit that never breaks free has no oscillation either) and the drive's effort: at the
 # torque limit at most a tenth of the run (the break and the release may sit there for a
 # few seconds; chatter at the limit does not), the motor torque above 1 Hz on each
 # plateau's last 10 s at most 10 kN.m peak-to-peak (a drive that absorbs the string's
@@ -42,6 +43,7 @@ defaults:
 criteria:
   stick_slip_events: {max: 0}
   residual_osc_rpm: {max: 5}
+  plateau_offset_rpm: {max: 5}
   torque_limit_fraction: {max: 0.1}
   torque_hf_pp_nm: {max: 10000}
   torque_rate_rms_nm_s: {max: 300000}

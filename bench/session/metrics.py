@@ -9,6 +9,8 @@ from t_j to the next change (or the end):
   inside for less than the window's last second: a finite record cannot tell more);
 * ``residual_osc_rpm``: peak-to-peak of ω_DH over the last 10 s of the window, after its
   ramp (``None`` when the record ends before the ramp does: there is no plateau to judge);
+* ``plateau_offset_rpm``: |mean ω_DH − w_j| over the same stretch (a bit that stays stuck,
+  or turns at the wrong speed, has no oscillation but is not drilling at the plan);
 * ``torque_hf_pp_nm``: peak-to-peak of the motor torque above 1 Hz (a zero-phase
   high-pass of the whole record) over the same stretch, less the record's last second
   (where the zero-phase filter cannot see past the end): the drive's chatter on the plateau;
@@ -103,6 +105,7 @@ def _window(
             "overshoot_pct": 0.0,
             "settling_time_s": 0.0,
             "residual_osc_rpm": 0.0,
+            "plateau_offset_rpm": 0.0,
             "torque_hf_pp_nm": 0.0,
             "stick_slip_events": 0,
         }
@@ -121,6 +124,7 @@ def _window(
     # the plateau's last seconds; never the ramp, on a record that ends soon after it
     tail = (tw >= tw[-1] - RESIDUAL_WINDOW_S) & after_ramp
     residual = float(np.ptp(ww[tail])) if tail.any() else None
+    offset = float(abs(np.mean(ww[tail]) - target)) if tail.any() else None
     tail_hf = tail & (tw < hf_until_s)
     torque_pp = float(np.ptp(hw[tail_hf])) if tail_hf.any() else None
     count = sum(1 for e in events if start <= e < end)
@@ -131,6 +135,7 @@ def _window(
         "overshoot_pct": overshoot,
         "settling_time_s": settling,
         "residual_osc_rpm": residual,
+        "plateau_offset_rpm": offset,
         "torque_hf_pp_nm": torque_pp,
         "stick_slip_events": count,
     }
@@ -190,6 +195,7 @@ def compute_metrics(
         "overshoot_pct": max((w["overshoot_pct"] for w in windows), default=0.0),
         "settling_time_s": worst_settling,
         "residual_osc_rpm": _worst(windows, "residual_osc_rpm"),
+        "plateau_offset_rpm": _worst(windows, "plateau_offset_rpm"),
         "stick_slip_events": len(events),
         "stick_slip_times_s": events,
         "peak_torque_nm": float(np.max(np.abs(tau))) if len(tau) else 0.0,

@@ -160,6 +160,8 @@ def test_the_built_in_wells_campaign_covers_every_law_with_and_without_the_rejec
     assert set(axes["disturbance_rejection"]) == {"on", "off"}
     metrics = {c.metric for c in campaign.criteria}
     assert {"torque_rate_rms_nm_s", "torque_limit_fraction", "torque_hf_pp_nm"} <= metrics
+    # the bit must turn at the plan: a stuck bit neither oscillates nor slips
+    assert {"stick_slip_events", "residual_osc_rpm", "plateau_offset_rpm"} <= metrics
 
 
 def _first_period_fe_s(string, elements_per_section: int = 400) -> float:

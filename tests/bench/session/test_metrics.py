@@ -167,3 +167,45 @@ def test_simulate_cut_short_reports_the_plateau_not_the_ramp(tmp_path):
     assert metrics["residual_osc_rpm"] == pytest.approx(max(plateau) - min(plateau), rel=1e-9)
     assert metrics["residual_osc_rpm"] < 15.0
     assert metrics["torque_limit_fraction"] == 0.0
+
+
+def test_a_bit_that_never_turns_has_no_oscillation_but_the_whole_plateau_as_offset():
+    """The verdict's hole a stuck bit fell through: no stick-slip event, no residual, but
+    the plateau missed by its whole speed."""
+    reference = ReferenceSchedule([ReferenceStep(10, 80 * RAD, 5), ReferenceStep(50, 120 * RAD, 5)])
+    t = np.arange(0, 90, 0.01)
+    stuck = compute_metrics(result_for(t, np.zeros_like(t), reference), reference)
+    assert stuck["stick_slip_events"] == 0
+    assert stuck["residual_osc_rpm"] == 0.0
+    assert [w["plateau_offset_rpm"] for w in stuck["windows"]] == [80.0, 120.0]
+    assert stuck["plateau_offset_rpm"] == 120.0
+
+
+def test_the_plateau_offset_is_the_mean_error_over_the_judged_stretch():
+    """A 3 rpm offset plus a ripple whose mean over the last 10 s is known."""
+    reference = ReferenceSchedule([ReferenceStep(10, 100 * RAD, 5)])
+    t = np.arange(0, 60, 0.01)
+    ripple = 2.0 * np.sin(2 * math.pi * 0.5 * t)  # whole periods over the last 10 s: mean 0
+    w = reference.values(t) / RAD - 3.0 + ripple
+    m = compute_metrics(result_for(t, w, reference), reference)
+    tail = t >= t[-1] - 10.0
+    expected = abs(float(np.mean(w[tail])) - 100.0)  # the stretch's mean, computed here
+    assert m["plateau_offset_rpm"] == pytest.approx(expected, rel=1e-12)
+    assert m["plateau_offset_rpm"] == pytest.approx(3.0, abs=0.01)
+
+
+def test_simulate_reports_the_plateau_offset_read_back_from_its_csv(tmp_path):
+    """The user's path: ``drillbench simulate paper-a`` writes the offset its CSV gives."""
+    metrics_path, csv_path = tmp_path / "m.json", tmp_path / "run.csv"
+    argv = ["simulate", "paper-a", "--controller", "stiff_pi", "--duration", "45", "--quiet"]
+    assert main([*argv, "--metrics", str(metrics_path), "--csv", str(csv_path)]) == 0
+    metrics = json.loads(metrics_path.read_text())
+    with csv_path.open() as fh:
+        rows = [
+            (float(r["t_s"]), float(r["omega_dh_rpm"]), float(r["omega_ref_rpm"]))
+            for r in csv.DictReader(fh)
+        ]
+    end = rows[-1][0]
+    tail = [(w, r) for t, w, r in rows if t >= end - 10.0 - 1e-9]
+    mean = sum(w for w, _ in tail) / len(tail)
+    assert metrics["plateau_offset_rpm"] == pytest.approx(abs(mean - tail[-1][1]), abs=1e-6)
