@@ -127,9 +127,7 @@ class ControllerParams:
         the friction model (1 rad/s without friction).
     disturbance_source : str or None
         ``"model"``: the kinetic friction torque ``∫ r_o μ_k F_N dx`` of the scenario's
-        friction model (torque-and-drag, available on a rig; after a release the command
-        also carries the wind-up twist the top still holds,
-        :attr:`Controller.release_excess_nm`); ``"truth"``: the truth
+        friction model (torque-and-drag, available on a rig); ``"truth"``: the truth
         frame's ``disturbance_nm`` minus the lumped viscous part, low-pass filtered
         (simulation only); ``None``: the law's choice (:attr:`Controller.default_source`).
     break_mode : str
@@ -221,7 +219,6 @@ class Controller(ABC):
         self._d_hat_nm = 0.0
         self._truth_lp: FirstOrderLowPass | None = None  # starts on its first input
         self._hold_until_s: float | None = None  # end of the release hold, s
-        self._excess_nm = 0.0  # the release excess of this step, N·m
         self._setup_disturbance_rejection()
 
     # ------------------------------------------------------------------ properties
@@ -272,18 +269,6 @@ class Controller(ABC):
         return self._mode
 
     @property
-    def release_excess_nm(self) -> float:
-        """The wind-up twist the top pipe still holds beyond d̂ after a release, N·m
-        (:meth:`_release_excess_at`; 0 outside mode 2 and with the truth's d̂)."""
-        return self._excess_nm
-
-    @property
-    def compensates_pipe_torque(self) -> bool:
-        """Whether the law's command already carries the measured pipe torque (then the
-        release excess is not added to it; the release hold still holds it)."""
-        return False
-
-    @property
     def disturbance_estimate_nm(self) -> float:
         """d̂, N·m: what mode 2 cancels (0 outside mode 2)."""
         return self._d_hat_nm if self._mode is Mode.CANCEL else 0.0
@@ -314,7 +299,6 @@ class Controller(ABC):
         self._terms = {}
         if self._mode is not Mode.OFF:
             self._switch(meas, t_s)
-        self._excess_nm = self._release_excess_at(t_s)
         raw = float(self._step(meas, t_s))
         if self._mode is Mode.CANCEL and self.holding:
             # d̂ alone: the top decelerates by (T_s − T_k)/I_TD while the release comes up,
@@ -323,8 +307,6 @@ class Controller(ABC):
             raw = self._d_hat_nm
         elif self._mode is Mode.CANCEL:
             raw += float(self._disturbance_torque(self._d_hat_nm, meas, t_s))
-            if not self.compensates_pipe_torque:
-                raw += self._excess_nm
         elif self._mode is Mode.BREAK:
             raw = self._break_command_nm(meas, t_s)
         if not math.isfinite(raw):
@@ -337,7 +319,6 @@ class Controller(ABC):
             self._terms["dr_mode"] = float(self._mode)
             self._terms["release_hold"] = float(self.holding)
             self._terms["disturbance_estimate_nm"] = self.disturbance_estimate_nm
-            self._terms["release_excess_nm"] = self._excess_nm
         self._t_last = t_s
         return command
 
@@ -380,8 +361,6 @@ class Controller(ABC):
         else:
             self._release_rad_s = 1.0
         self._kinetic_nm = friction_torque_nm(string, static=False)
-        self._static_nm = static
-        self._released_at_s = math.nan
         self._break_mode = self._resolve_break_mode()
         self._viscous_nm_per_rad_s = string.damping_per_s * string_inertia_kgm2(string)
         self._truth_cutoff_hz = 1.0 / (2.0 * math.pi * self.TRUTH_DISTURBANCE_FILTER_S)
@@ -431,26 +410,6 @@ class Controller(ABC):
                 self._truth_lp.step(friction)
             self._d_hat_nm = self._truth_lp.next_value
 
-    def _release_excess_at(self, t_s: float) -> float:
-        """What the pipe at the top holds beyond the kinetic torque after the release, N·m:
-        ``T_s − T_k`` for one transport time, then down to 0 over two more (model source).
-
-        Why: the string lets go from the bit up; the release front reaches the top a
-        transport time t_tot later, and until then the pipe at the top still holds the
-        wind-up twist, T_s (nothing the top does can change that sooner).  A drive told
-        d̂ = T_k at once pulls T_s − T_k less than the pipe does and decelerates the top
-        (C: 9.5 kN·m on 2900 kg·m², 36 rpm lost in t_tot) while the BHA surges, and the
-        wave it launches meets the BHA's back-swing.  Once the front is at the top, the
-        unwinding twist comes up over about two transport times (the release of each
-        depth arrives in turn, and rings), and the torque settles at T_k.
-        """
-        if self._mode is not Mode.CANCEL or self.disturbance_source != "model":
-            return 0.0  # the truth frame's d already holds what the friction does
-        t_tot = self.context.string.total_transport_time_s
-        since = (t_s - self._released_at_s) / t_tot if t_tot > 0 else math.inf
-        share = min(max(1.0 - max(since - 1.0, 0.0) / 2.0, 0.0), 1.0)
-        return share * max(self._static_nm - self._kinetic_nm, 0.0)
-
     def _break_command_nm(self, meas: Measurement, t_s: float) -> float:
         if self._break_mode == "torque":
             return self._break_torque_nm
@@ -463,10 +422,15 @@ class Controller(ABC):
         return min(u, self._break_torque_nm)
 
     def _release(self, t_s: float, hold_s: float) -> None:
-        """Mode 2 begins at ``t_s`` with d̂ = the kinetic torque (and the wind-up twist's
-        excess at the top on top, :attr:`release_excess_nm`); the law takes over (and
-        :meth:`_enter_cancel` is called) ``hold_s`` later, at once for 0."""
+        """Mode 2 begins at ``t_s`` with d̂ = the kinetic torque; the law takes over (and
+        :meth:`_enter_cancel` is called) ``hold_s`` later, at once for 0.
+
+        d̂ is T_k from the release on, although the top pipe still holds the wind-up twist
+        (T_s) until the release front reaches it a transport time later: feeding that
+        excess forward as well (tried: T_s − T_k for one transport time, fading over two
+        more) lost six generated wells ZTorque + feedforward passes without it and
+        none it failed, and turned SoftTorque's one stick-slip event in C into ten
+        (docs/background/population.md, "Tried and not kept")."""
         self._mode = Mode.CANCEL
-        self._released_at_s = t_s
         self._d_hat_nm = self._kinetic_nm
         self._hold_until_s = t_s + hold_s

@@ -331,11 +331,6 @@ class Recursive(Controller):
         # eqs 51-53, computed in _step with the same d̂ (linear in d̂)
         return self._u_d
 
-    @property
-    def compensates_pipe_torque(self) -> bool:  # type: ignore[override]
-        """In state feedback the top-drive law feeds the measured pipe torque (eq 50)."""
-        return self.observer is None
-
     # ------------------------------------------------------------------ the law
     def _integrate_d(self, meas: Measurement, t_s: float) -> None:
         """Slow integral correction of d from the BHA's steady error (see the docstring).

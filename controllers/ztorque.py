@@ -311,11 +311,6 @@ class ZTorque(Controller):
         # d̂ is already in the expected torque (impedance term and torque feedforward)
         return 0.0
 
-    @property
-    def compensates_pipe_torque(self) -> bool:  # type: ignore[override]
-        """With ``torque_compensation`` the speed loop feeds the measured pipe torque."""
-        return self.params.torque_compensation
-
     def _enter_cancel(self, t_s: float) -> None:
         self._integral_rad = 0.0
         self._lp_nm = 0.0
@@ -330,7 +325,7 @@ class ZTorque(Controller):
         p = self.params
         dt = self.context.period_s
         plan = self._plan(t_s)
-        tau_exp = plan.tau_nm + self.disturbance_estimate_nm + self.release_excess_nm
+        tau_exp = plan.tau_nm + self.disturbance_estimate_nm
         deviation = meas.tau_td_nm - tau_exp
         self._lp_nm += self._lp_gain * (deviation - self._lp_nm)
         hp = deviation - self._lp_nm
@@ -352,8 +347,6 @@ class ZTorque(Controller):
         error = target - meas.omega_td_rad_s
         load = meas.tau_td_nm - tau_exp if p.torque_compensation else 0.0
         base = plan.torque_mid_nm + self.disturbance_estimate_nm + load
-        if not p.torque_compensation:
-            base += self.release_excess_nm  # the planned pipe torque: the excess is the base's
         inertia_ff = self._inertia * ratio * dbeta_rate
         candidate = self._integral_rad + error * dt
         u = base + inertia_ff + self._kp_nms * error + self._ki_nm * candidate

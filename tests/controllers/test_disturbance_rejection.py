@@ -47,15 +47,13 @@ def test_wait_break_cancel_sequence_with_the_default_hook():
         assert ctrl.internals()["dr_mode"] == float(Mode.BREAK)
         k += 1
         t = k * PERIOD
-    # release: mode 2 adds d̂ = the kinetic friction torque to the PI's command, and the
-    # wind-up twist the top still holds, T_s − T_k, while the release comes up
+    # release: mode 2 adds d̂ = the kinetic friction torque to the PI's command
     u = ctrl.step(meas(omega_dh=release * 1.01, omega_td=release), t)
     assert ctrl.mode is Mode.CANCEL
     assert ctrl.disturbance_estimate_nm == pytest.approx(KINETIC)
     terms = ctrl.internals()
     assert terms["disturbance_estimate_nm"] == pytest.approx(KINETIC)
-    assert terms["release_excess_nm"] == pytest.approx(STATIC - KINETIC)
-    assert u == pytest.approx(terms["feedback_nm"] + KINETIC + STATIC - KINETIC)
+    assert u == pytest.approx(terms["feedback_nm"] + KINETIC)
 
 
 def test_frictionless_string_goes_straight_to_cancel_with_zero_estimate():
@@ -172,11 +170,7 @@ def test_release_hold_keeps_the_kinetic_torque_for_its_duration_then_the_law(hol
     assert held[-1] - released == pytest.approx(hold_s - PERIOD, abs=PERIOD / 2)
     terms = ctrl.internals()
     assert terms["release_hold"] == 0.0
-    # the release excess fades from one transport time on: the share left at the hold's end
-    t_tot = CTX.string.total_transport_time_s
-    share = min(1.0, 1.0 - max((t - released) / t_tot - 1.0, 0.0) / 2.0)
-    assert terms["release_excess_nm"] == pytest.approx(share * (STATIC - KINETIC))
-    expected = 10000.0 * 0.5 + 3000.0 * 0.5 * PERIOD + KINETIC + share * (STATIC - KINETIC)
+    expected = 10000.0 * 0.5 + 3000.0 * 0.5 * PERIOD + KINETIC
     assert u == pytest.approx(expected)
 
 

@@ -15,7 +15,6 @@ import controllers
 from bench.cli.main import main
 from bench.config import build_scenario, load_scenario
 from bench.session.build import build_context, build_controller
-from controllers.base import Measurement, Mode
 from controllers.transfer import first_torsional_frequency_rad_s, friction_torque_nm
 from controllers.wave_predictor import predicts_release_waves
 from controllers.ztorque import default_impedance_gain
@@ -94,34 +93,6 @@ def test_mid_absorbs_where_its_feedback_is_low_passed():
     assert not plain.absorbing and filtered.absorbing
     # the built-in C runs MID with its file's low-pass: absorbing
     assert build_controller(load_scenario("paper-c")).absorbing
-
-
-def test_the_release_excess_holds_the_wind_up_twist_for_a_transport_time_then_fades():
-    ctx = context("paper-c")
-    law = controllers.create("stiff_pi", {"disturbance_rejection": True}, ctx)
-    s = ctx.string
-    excess = friction_torque_nm(s, static=True) - friction_torque_nm(s, static=False)
-    t_tot = s.total_transport_time_s
-    stuck = Measurement(12.0, 20000.0, 20000.0, 0.0, 0.0)
-    t, h = 0.0, ctx.period_s
-    while law.mode is not Mode.BREAK:
-        law.step(stuck, t)
-        t += h
-    law.step(stuck, t)
-    t += h
-    law.step(Measurement(12.0, 20000.0, 20000.0, 5.0, 0.0), t)  # the BHA lets go
-    released = t
-    assert law.mode is Mode.CANCEL
-    seen = {}
-    while t < released + 3.5 * t_tot:
-        t += h
-        law.step(Measurement(12.0, 16000.0, 16000.0, 12.0, 0.0), t)
-        seen[round((t - released) / t_tot, 2)] = law.release_excess_nm
-    assert law.release_excess_nm == 0.0
-    near = {u: v for u, v in seen.items() if u in (0.5, 0.99, 2.0, 3.2)}
-    assert near[0.5] == pytest.approx(excess) and near[0.99] == pytest.approx(excess)
-    assert near[2.0] == pytest.approx(excess / 2, rel=0.02)
-    assert near[3.2] == 0.0
 
 
 def test_the_same_physics_under_another_name_makes_the_same_choices():
