@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from bench.errors import ConfigError, HandshakeTimeoutError, UnknownNameError
-from bench.units import seconds_to_ns
+from bench.units import NS_PER_S, seconds_to_ns
 from drivers.clocks import Schedule
 from drivers.codec import DecodedFrame
 from drivers.faults import (
@@ -443,7 +443,7 @@ class LockstepPlant(PlantRole):
             if self.peer_seen_ns is None:
                 peer = "no controller heartbeat ever seen"
             else:
-                ago = (now_ns - self.peer_seen_ns) / 1e9
+                ago = (now_ns - self.peer_seen_ns) / NS_PER_S
                 peer = f"controller heartbeat last seen {ago:.2f} s ago"
             raise HandshakeTimeoutError(
                 f"plant: no TORQUE_CMD for step {self.k} (t={self.k * self.config.period_s:.6g} s) "

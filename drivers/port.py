@@ -27,6 +27,7 @@ from typing import Any
 import can
 
 from bench.errors import BusError
+from bench.units import NS_PER_S
 from drivers.codec import Codec, DecodedFrame
 from drivers.faults import (
     CrcError,
@@ -245,7 +246,7 @@ class Port:
             if self._incoming:
                 wake = min(wake, self._incoming[0][0])
             remaining = wake - now
-            timeout = 0.0 if remaining <= spin_ns else (remaining - spin_ns) / 1e9
+            timeout = 0.0 if remaining <= spin_ns else (remaining - spin_ns) / NS_PER_S
             try:
                 msg = self.bus.recv(timeout)
             except Exception as err:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 from bench.cli.console import ProgressBar
 from bench.errors import ConfigError
+from bench.units import NS_PER_S
 
 if TYPE_CHECKING:  # the reader pulls in cantools, protobuf and pyarrow: not at start-up
     from bench.recording.logread import RunLog
@@ -116,7 +117,7 @@ def _frames(args: argparse.Namespace, log: RunLog | None) -> int:
     frames = recorded_frames(log, only) if log is not None else can_log_frames(args.log, only)
     if not len(frames):
         raise ConfigError(f"--only {args.only}: no such frame in {args.log}")
-    span = frames.t_ns[-1] / 1e9 / args.speed
+    span = frames.t_ns[-1] / NS_PER_S / args.speed
     bar = ProgressBar("replay")
     total = None if args.loop else len(frames)
 

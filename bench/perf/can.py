@@ -24,6 +24,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from bench.units import NS_PER_S
 from drivers.busload import bus_load, frame_bits
 from drivers.codec import Codec
 from drivers.controller_role import ControllerConfig, ControllerRole
@@ -89,7 +90,7 @@ def _in_process(steps: int, real: bool) -> float:
     finally:
         for bus in buses:
             bus.shutdown()
-    return (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
+    return (len(times) - 1) / ((times[-1] - times[0]) / NS_PER_S)
 
 
 def _two_processes(bus: str, steps: int) -> float:
@@ -153,7 +154,7 @@ def _node_main(args: argparse.Namespace) -> int:
             role = ControllerRole(port, _null_law, ControllerConfig(period_s=PERIOD))
         NodeLoop(role).run()
     if args.node == "plant":
-        rate = (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
+        rate = (len(times) - 1) / ((times[-1] - times[0]) / NS_PER_S)
         sys.stdout.write(json.dumps({"steps_per_s": rate}) + "\n")
     return 0
 

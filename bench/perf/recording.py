@@ -35,6 +35,7 @@ from bench.recording.recorder import Recorder
 from bench.recording.records import BusStats, PlantTruth
 from bench.recording.runinfo import RunInfo
 from bench.session.loop import LoopOptions, StepSample, run_loop, simulate
+from bench.units import seconds_to_ns
 from drivers.codec import Codec
 
 
@@ -43,7 +44,7 @@ class _Frames:
 
     def __init__(self, period_s: float) -> None:
         self.codec = Codec()
-        self.period_ns = round(period_s * 1e9)
+        self.period_ns = seconds_to_ns(period_s)
         self.heartbeat_every = max(1, round(0.1 / period_s))
         self.ids = {n: self.codec.frame_id(n) for n in self.codec.frames}
 
@@ -189,7 +190,7 @@ def _run_orchestrated(case: str, sim_s: float, folder: Path) -> tuple[float, flo
 
     scenario = load_scenario("paper-c")
     codec = Codec()
-    period_ns = round(scenario.control_period_s * 1e9)
+    period_ns = seconds_to_ns(scenario.control_period_s)
     ctx = multiprocessing.get_context("spawn")
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=_loop_child, args=(child, sim_s), daemon=True)

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from bench.units import NS_PER_S
+
 
 def _record(folder: Path, sim_s: float) -> Path:
     from bench.config import load_scenario
@@ -121,7 +123,7 @@ def _timing(mcap: Path, span_s: float, fifo: bool, speed: float = 1.0) -> dict[s
             close_bus(rx)
             close_bus(tx)
     stamps = np.array([m.timestamp for m in got])
-    error_us = np.abs(np.diff(stamps) - np.diff(frames.t_ns[: len(got)]) / 1e9 / speed) * 1e6
+    error_us = np.abs(np.diff(stamps) - np.diff(frames.t_ns[: len(got)]) / NS_PER_S / speed) * 1e6
     return {
         "case": f"{speed:g}× {span_s:g} s, {len(frames)} frames, {notice}",
         "cpu_pct": round(100 * cpu_s / wall_s, 1),  # the player's process: sleeping, not spinning

@@ -54,6 +54,7 @@ from mcap.writer import MCAP0_MAGIC
 
 from bench import __version__
 from bench.errors import BenchError, ConfigError, InputError
+from bench.units import seconds_to_ns
 
 #: opcode, record length, channel id, sequence, log time, publish time (then the data)
 _MESSAGE = struct.Struct("<BQHIQQ")
@@ -120,7 +121,7 @@ class McapFileWriter:
         except OSError as err:
             raise ConfigError(f"{self.path}: cannot write: {err.strerror}") from err
         self.chunk_bytes = chunk_bytes
-        self.flush_interval_ns = round(flush_interval_s * 1e9)
+        self.flush_interval_ns = seconds_to_ns(flush_interval_s)
         self.compression = compression
         self._zstd = zstandard.ZstdCompressor(level=1) if compression == "zstd" else None
         self._pos = 0

@@ -90,6 +90,7 @@ from bench.recording.records import (
 )
 from bench.recording.rerun_sink import RERUN_MODES, RerunMode, RerunSink
 from bench.recording.runinfo import RunInfo, git_commit, metadata_json, package_versions
+from bench.units import NS_PER_S
 
 _BATCH = 64  # messages queued before they are encoded
 
@@ -169,7 +170,7 @@ class Recorder:
         self.origin_ns = time.monotonic_ns() if origin_monotonic_ns is None else origin_monotonic_ns
         #: The wall clock at the origin, ns since the epoch: what log_time counts from.
         self.epoch_ns = time.time_ns() - (time.monotonic_ns() - self.origin_ns)
-        self._origin_utc = dt.datetime.fromtimestamp(self.epoch_ns / 1e9, dt.UTC)
+        self._origin_utc = dt.datetime.fromtimestamp(self.epoch_ns / NS_PER_S, dt.UTC)
         self._wall_t0 = time.monotonic()
         self.mcap_path = self.out_dir / MCAP_FILE
         self.rrd_path: Path | None = self.out_dir / RRD_FILE if rerun == "save" else None

@@ -45,6 +45,7 @@ import pyarrow as pa
 from bench.errors import BenchError, ConfigError
 from bench.recording.mcap_schema import BUS_STATS_FIELDS, PLANT_FIELDS
 from bench.units import RPM_PER_RAD_S as _RPM
+from bench.units import seconds_to_ns
 from drivers.loopback import LOOPBACK
 
 RerunMode = Literal["off", "save", "spawn", "serve"]
@@ -312,7 +313,7 @@ class RerunSink:
         self.mode = mode
         self.rrd_path = rrd_path
         self.realtime = realtime
-        self.send_interval_ns = round(send_interval_s * 1e9)
+        self.send_interval_ns = seconds_to_ns(send_interval_s)
         self._next_send_ns = time.monotonic_ns() + self.send_interval_ns
         self._closed = False
         self.server: subprocess.Popen | None = None

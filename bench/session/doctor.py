@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bench.errors import BenchError
+from bench.units import NS_PER_S, seconds_to_ns
 
 #: name -> "module:function"; run in this order.
 CHECKS: dict[str, str] = {
@@ -163,8 +164,8 @@ def measure_jitter(rate_hz: float, seconds: float, spin_s: float = 0.0002) -> di
     """
     from drivers.clocks import Schedule, frozen_gc
 
-    period_ns = round(1e9 / rate_hz)
-    spin_ns = round(spin_s * 1e9)
+    period_ns = round(NS_PER_S / rate_hz)
+    spin_ns = seconds_to_ns(spin_s)
     schedule = Schedule(period_ns)
     ticks = max(1, round(seconds * rate_hz))
     clock = time.monotonic_ns
@@ -174,7 +175,7 @@ def measure_jitter(rate_hz: float, seconds: float, spin_s: float = 0.0002) -> di
             deadline = schedule.next_deadline_ns
             remaining = deadline - clock()
             if remaining > spin_ns:
-                time.sleep((remaining - spin_ns) / 1e9)
+                time.sleep((remaining - spin_ns) / NS_PER_S)
             while clock() < deadline:
                 pass
             schedule.tick(clock())

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 from bench.errors import BenchError, ConfigError
 from bench.session.rows import controller_row, plant_row, profile_of
 from bench.session.side_channel import SideChannelWriter
+from bench.units import NS_PER_S, seconds_to_ns
 from drivers.impairments import LinkImpairments
 from drivers.runtime import describe_loop
 
@@ -183,7 +184,7 @@ class _Batcher:
         self.writer = writer
         self.rows: list[tuple] = []
         self.every = max(1, job.batch_steps)
-        self.max_wait_ns = round(job.batch_s * 1e9)
+        self.max_wait_ns = seconds_to_ns(job.batch_s)
         self.first_ns = 0
 
     def add(self, row: tuple) -> bool:
@@ -284,7 +285,7 @@ def _plant_loop(job: NodeJob, writer: SideChannelWriter, fault_at: InjectedFault
         summary["period_s"] = cfg.period_s
     # CPU against wall time shows the realtime loop sleeps (no busy-wait on a shared core).
     summary["cpu_s"] = time.process_time()
-    summary["wall_s"] = (time.monotonic_ns() - started_ns) / 1e9
+    summary["wall_s"] = (time.monotonic_ns() - started_ns) / NS_PER_S
     return summary
 
 
