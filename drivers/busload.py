@@ -18,11 +18,13 @@ _CRC15_POLY = 0x4599
 _TAIL_BITS = 1 + 2 + 7 + 3
 
 
-def _bits(value: int, width: int) -> list[int]:
+def msb_bits(value: int, width: int) -> list[int]:
+    """``value`` as ``width`` bits, most significant first (the order CAN sends them)."""
     return [(value >> (width - 1 - i)) & 1 for i in range(width)]
 
 
-def _crc15(bits: Sequence[int]) -> int:
+def crc15(bits: Sequence[int]) -> int:
+    """CAN's CRC-15 (polynomial 0x4599) over ``bits``, from start of frame to the data's end."""
     crc = 0
     for bit in bits:
         nxt = bit ^ ((crc >> 14) & 1)
@@ -35,12 +37,12 @@ def _crc15(bits: Sequence[int]) -> int:
 def stuffed_region(frame_id: int, data: bytes) -> list[int]:
     """Bits from SOF to the end of the CRC sequence, before stuffing (standard id)."""
     bits = [0]  # SOF (dominant)
-    bits += _bits(frame_id, 11)
+    bits += msb_bits(frame_id, 11)
     bits += [0, 0, 0]  # RTR (data frame), IDE (standard), r0
-    bits += _bits(len(data), 4)
+    bits += msb_bits(len(data), 4)
     for byte in data:
-        bits += _bits(byte, 8)
-    return bits + _bits(_crc15(bits), 15)
+        bits += msb_bits(byte, 8)
+    return bits + msb_bits(crc15(bits), 15)
 
 
 def stuff_bits(bits: Sequence[int]) -> int:

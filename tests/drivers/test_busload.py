@@ -7,10 +7,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.busload import (
-    _bits,
-    _crc15,
     bus_load,
+    crc15,
     frame_bits,
+    msb_bits,
     nominal_bits,
     stuff_bits,
     stuffed_region,
@@ -20,8 +20,8 @@ from drivers.codec import Codec
 
 
 def test_crc15_is_the_can_crc():
-    bits = [b for byte in b"123456789" for b in _bits(byte, 8)]
-    assert _crc15(bits) == 0x059E  # CRC-15/CAN check value
+    bits = [b for byte in b"123456789" for b in msb_bits(byte, 8)]
+    assert crc15(bits) == 0x059E  # CRC-15/CAN check value
 
 
 def test_frame_lengths_match_the_textbook():
