@@ -63,6 +63,7 @@ not_in_nav: |
   /figures/compare/metrics.md
   /figures/compare-drive/metrics.md
   /figures/population/success.md
+  /figures/population-seed2/success.md
 
 nav:
   - Home: index.md

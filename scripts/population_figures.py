@@ -240,6 +240,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wells", type=Path, required=True, help="the population folder")
     parser.add_argument("--out", type=Path, default=Path("docs/figures/population"))
     args = parser.parse_args(argv)
+    for path in (args.campaign / "summary.json", args.wells / "wells.csv"):
+        if not path.is_file():
+            print(
+                f"population_figures: {path}: no such file (the campaign's output folder "
+                "and the population folder)",
+                file=sys.stderr,
+            )
+            return 2
     summary = json.loads((args.campaign / "summary.json").read_text())
     cases = [c for c in summary["cases"] if c.get("status") not in (None, "not_run")]
     with (args.wells / "wells.csv").open() as fh:

@@ -45,7 +45,7 @@ expect_fail:
   # shows up (as a failure, or as an unexpected pass), never loosened to pass.
   - controller: ztorque_ff
     latency_ms: [20, 30, 50, 100]
-    reason: "from two control periods of command delay the second plateau rings (21-22 rpm at 20 ms, 27-33 rpm at 30 ms, 32-71 rpm at 50-100 ms); 0.75 rpm at 10 ms"
+    reason: "from two control periods of command delay the second plateau rings (19-20 rpm at 20 ms, 27-33 rpm at 30 ms, 32-128 rpm at 50-100 ms); 0.38 rpm at 10 ms"
   - controller: mid
     latency_ms: [20, 30, 50, 100]
     reason: "unstable from two control periods of delay (stick-slip, residual > 60 rpm)"

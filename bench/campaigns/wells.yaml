@@ -25,8 +25,8 @@
 # about 0.1 s; a law that does so all the time is chattering).  No expected failures: the summary is the
 # success rate, the exit status 1 when any case fails.
 #
-# Cost: 720 cases of 100-155 s at 10-20 s of CPU each (about 2.7 CPU-hours);
-# docs/background/population.md says what was run and measured.
+# Cost: 720 cases of 100-155 s simulated, 878 s on 2 workers of a 2-core machine;
+# docs/background/population.md has the rates of seed 1 and of seed 2 (--seed 2).
 name: wells
 description: >-
   Every law with and without the disturbance rejection on 60 generated wells: the
