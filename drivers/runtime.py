@@ -36,6 +36,9 @@ logger = logging.getLogger(__name__)
 
 #: Frames a loop reads ahead at most when it looks for the newest of a kind.
 _MAX_COALESCED = 256
+#: Frames already waiting that a loop reads past a role's deadline before it fires
+#: (:meth:`NodeLoop.poll`).
+LATE_FRAMES_BEFORE_WAKEUP = 64
 
 
 class NodeState(enum.IntEnum):
@@ -217,14 +220,21 @@ class NodeLoop:
         now = self.clock()
         handled = False
         if frame is not None:
-            if frame.name in role.latest_only:
-                self._dispatch_newest(frame)
-                now = self.clock()
-            else:
-                self._dispatch(frame, now)
+            now = self._handle(frame, now)
             handled = True
         if not role.done:
             wake = role.next_wakeup_ns()
+            late = 0
+            # past the deadline, frames already waiting are read before it fires: a stall of
+            # this process (a loaded machine, one thread polling two roles) left them there,
+            # not a silent bus; bounded, so a flood cannot hold the deadline off
+            while wake is not None and now >= wake and late < LATE_FRAMES_BEFORE_WAKEUP:
+                frame = self.port.receive(now)
+                if frame is None:
+                    break
+                now = self._handle(frame, self.clock())
+                late += 1
+                wake = None if role.done else role.next_wakeup_ns()
             if wake is not None and now >= wake:
                 role.on_wakeup(now)
                 handled = True
@@ -232,6 +242,14 @@ class NodeLoop:
             self._heartbeat(now)
         self._check_supervisor(now)
         return handled
+
+    def _handle(self, frame: DecodedFrame, now: int) -> int:
+        """Dispatch one received frame; returns the monotonic time after it, ns."""
+        if frame.name in self.role.latest_only:
+            self._dispatch_newest(frame)
+            return self.clock()
+        self._dispatch(frame, now)
+        return now
 
     def end(self, *, failed: bool = False) -> None:
         """Send the last heartbeat (STOPPED, or FAULT after an error)."""

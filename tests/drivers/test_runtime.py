@@ -16,7 +16,13 @@ from drivers.handshake import PlantConfig, plant_role, unwrap_step
 from drivers.impairments import LinkImpairments, PathImpairment
 from drivers.link import Link
 from drivers.port import Port
-from drivers.runtime import BenchCommand, NodeLoop, NodeState, run_in_process
+from drivers.runtime import (
+    LATE_FRAMES_BEFORE_WAKEUP,
+    BenchCommand,
+    NodeLoop,
+    NodeState,
+    run_in_process,
+)
 from tests.drivers.fake_nodes import LAWS, FakePlant
 
 PERIOD = 0.01
@@ -484,3 +490,77 @@ def test_realtime_link_holds_frames_back_on_the_monotonic_clock():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+MEAS = {"omega_td": 0.0, "tau_td": 0.0, "tau_motor": 0.0, "running": 1,
+        "watchdog_tripped": 0, "clamped": 0, "cmd_fault": 0}  # fmt: skip
+HEARTBEAT = {"state": int(NodeState.RUNNING), "alive": 0, "clock": 0, "faults": 0, "step": 0}
+
+
+class FakeClock:
+    """A monotonic clock the test moves by hand, ns."""
+
+    def __init__(self) -> None:
+        self.now_ns = 0
+
+    def __call__(self) -> int:
+        return self.now_ns
+
+
+def _stalled_controller(channel: str, timeout_s: float = 2.0):
+    """A lockstep controller loop on a fake clock that has answered step 0 at t = 0, and a
+    plant port on the same bus."""
+    ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    plant_bus = can.Bus(interface="virtual", channel=channel)
+    plant = Port(plant_bus, CODEC, node="plant")
+    role = ControllerRole(
+        Port(ctrl_bus, CODEC, node="controller"),
+        LAWS["ramp"],
+        ControllerConfig(period_s=PERIOD, handshake_timeout_s=timeout_s),
+    )
+    clock = FakeClock()
+    loop = NodeLoop(role, heartbeat_s=3600.0, clock=clock)
+    loop.begin()
+    plant.send("PLANT_MEAS", {**MEAS, "seq": 0}, step=0)
+    assert loop.poll(clock()) and role.k == 0
+    return loop, role, plant, clock, (ctrl_bus, plant_bus)
+
+
+def test_a_stall_of_this_process_does_not_look_like_a_silent_bus():
+    """The thread was away for 3 s (a loaded machine; in-process, polling the plant): the
+    measurement it waits for is already queued behind a plant heartbeat.  The loop reads
+    it before the 2 s deadline fires, and answers it."""
+    loop, role, plant, clock, buses = _stalled_controller(f"stall-{uuid.uuid4().hex[:8]}")
+    try:
+        plant.send("HEARTBEAT_PLANT", HEARTBEAT)
+        plant.send("PLANT_MEAS", {**MEAS, "seq": 1}, step=1)
+        clock.now_ns = 3_000_000_000
+        assert loop.poll(clock())
+        assert role.k == 1 and role.commands_sent == 2
+        # a deadline with nothing waiting still fires, heartbeats or not
+        plant.send("HEARTBEAT_PLANT", HEARTBEAT)
+        clock.now_ns = 6_000_000_000
+        with pytest.raises(HandshakeTimeoutError, match="no PLANT_MEAS for step 2"):
+            loop.poll(clock())
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+def test_a_flood_past_the_deadline_cannot_hold_the_deadline_off():
+    """500 frames that are not the measurement wait past the deadline: the loop reads a
+    bounded number of them and the deadline fires in the same poll."""
+    loop, _, plant, clock, buses = _stalled_controller(f"flood-{uuid.uuid4().hex[:8]}")
+    try:
+        for _ in range(500):
+            plant.send("HEARTBEAT_PLANT", HEARTBEAT)
+        clock.now_ns = 3_000_000_000
+        with pytest.raises(HandshakeTimeoutError):
+            loop.poll(clock())
+        left = 0
+        while loop.port.receive(0) is not None:
+            left += 1
+        assert left >= 500 - 1 - LATE_FRAMES_BEFORE_WAKEUP
+    finally:
+        for bus in buses:
+            bus.shutdown()
