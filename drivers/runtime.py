@@ -234,6 +234,7 @@ class NodeLoop:
                     break
                 now = self._handle(frame, self.clock())
                 late += 1
+                handled = True
                 wake = None if role.done else role.next_wakeup_ns()
             if wake is not None and now >= wake:
                 role.on_wakeup(now)
