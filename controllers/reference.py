@@ -162,11 +162,11 @@ class ReferenceSchedule:
         if order == 0:
             return self.value(t_s)
         total = 0.0
-        for step, delta in zip(self.steps, self._deltas, strict=True):
-            if step.ramp_s == 0 or not step.at_s < t_s < step.at_s + step.ramp_s:
+        for at_s, ramp_s, delta in self._plan:
+            if ramp_s == 0 or not at_s < t_s < at_s + ramp_s:
                 continue
-            u = (t_s - step.at_s) / step.ramp_s
-            total += delta * mollifier_derivative(u, order) / step.ramp_s**order
+            u = (t_s - at_s) / ramp_s
+            total += delta * mollifier_derivative(u, order) / ramp_s**order
         return total
 
     def values(self, t_s: np.ndarray) -> np.ndarray:

@@ -320,18 +320,15 @@ def _open_virtual(spec: BusSpec) -> Any:
 
 
 def _open_remote(spec: BusSpec) -> Any:
+    from drivers.remote_client import RemoteClientBus  # python-can-remote's, leaner
+
     try:
-        bus = _can_bus(spec)
+        return RemoteClientBus(spec.channel, **spec.kwargs)
     except Exception as err:
         raise BusError(
             f"cannot connect to the python-can-remote server at {spec.channel}: {err}. "
             f"Is the run that owns it still up? Use --bus remote to start one."
         ) from err
-    # The client's socket comes from http.client, which leaves Nagle on: two frames
-    # sent back to back would wait for a delayed ACK (up to 40 ms).
-    with contextlib.suppress(AttributeError, OSError):
-        bus.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    return bus
 
 
 def _open_passthrough(spec: BusSpec) -> Any:

@@ -330,7 +330,12 @@ class PlantRole(Role):
             self.done = True
 
     def _send_step(self) -> list[Any]:
-        """Send PLANT_TRUTH(k) and PLANT_MEAS(k); returns the messages put on the bus."""
+        """Send PLANT_TRUTH(k) and PLANT_MEAS(k) together (one wake-up of their readers);
+        returns the messages put on the bus."""
+        with self.port.together():
+            return self._encode_and_send_step()
+
+    def _encode_and_send_step(self) -> list[Any]:
         y = self.output
         k = self.k
         seq = k % SEQ_MODULO

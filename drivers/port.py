@@ -16,6 +16,7 @@ Other processes record by opening their own bus on the same config string.
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import itertools
 import logging
@@ -188,6 +189,13 @@ class Port:
                     return None
                 values = link.quantise(name, values)
         return self._transmit(name, values, step)
+
+    def together(self) -> contextlib.AbstractContextManager[Any]:
+        """Frames sent in the block reach the bus together at its end, where the bus can
+        (the ``remote`` client writes them in one go: :mod:`drivers.remote_client`);
+        elsewhere each goes out as it is sent."""
+        hold = getattr(self.bus, "hold", None)
+        return hold() if hold is not None else contextlib.nullcontext()
 
     def _transmit(self, name: str, values: Mapping[str, Any], step: int | None = None) -> Any:
         data = self.codec.encode(name, values, step=step)

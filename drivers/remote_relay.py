@@ -26,8 +26,6 @@ Standard library only; bound to loopback only (:func:`drivers.loopback.check_loo
 from __future__ import annotations
 
 import contextlib
-import heapq
-import itertools
 import json
 import logging
 import selectors
@@ -35,7 +33,6 @@ import socket
 import struct
 import time
 from collections import Counter
-from dataclasses import dataclass
 from typing import Any
 
 from drivers.loopback import LOOPBACK, ServedInThread, check_loopback
@@ -54,19 +51,12 @@ from drivers.relay_messages import (
     unmask,
     valid_key,
 )
+from drivers.relay_periodic import PeriodicTasks
 
 logger = logging.getLogger(__name__)
 
 _COUNTS = ("dropped", "clients", "refused", "internal_errors", "throttled")
 _CONT, _TEXT, _BINARY, _CLOSE, _PING, _PONG = 0x0, 0x1, 0x2, 0x8, 0x9, 0xA
-
-
-@dataclass
-class _Periodic:
-    client: RelayClient
-    frame: CanFrame
-    period_s: float
-    until: float | None
 
 
 class RelayServer:
@@ -110,14 +100,14 @@ class RelayServer:
         self._sel = selectors.DefaultSelector()
         self._sel.register(self._listen, selectors.EVENT_READ, None)
         self._clients: list[RelayClient] = []
-        self._timers: list[tuple[float, int]] = []
-        self._tasks: dict[int, _Periodic] = {}
-        self._ids = itertools.count(1)
+        self._tasks = PeriodicTasks(self.limits)
         self._stop = False
         self._next_sweep = 0.0
         self._paused: list[RelayClient] = []
         self._owners = IdOwners(self.limits)
         self.frames = 0
+        # While a read is handled: what is written to each client at its end.
+        self._gathered: dict[RelayClient, list[Any]] | None = None
         # Every counter exists from the start: stats() may read them from another thread.
         self._rejected: Counter[str] = Counter(dict.fromkeys(REASONS, 0))
         self._counts = Counter(dict.fromkeys(_COUNTS, 0))
@@ -135,8 +125,9 @@ class RelayServer:
     def serve_once(self, timeout: float) -> None:
         """Handle what is ready within ``timeout`` s (and the periodic sends that are due)."""
         now = time.monotonic()
-        if self._timers:
-            timeout = max(0.0, min(timeout, self._timers[0][0] - now))
+        due = self._tasks.next_due()
+        if due is not None:
+            timeout = max(0.0, min(timeout, due - now))
         for client in self._paused:
             timeout = max(0.0, min(timeout, (client.paused_until or now) - now))
         for key, events in self._sel.select(timeout):
@@ -235,9 +226,7 @@ class RelayServer:
             self._clients.remove(client)
         if client in self._paused:
             self._paused.remove(client)
-        for task_id in client.tasks.values():
-            self._tasks.pop(task_id, None)
-        client.tasks.clear()
+        self._tasks.drop(client)
         self._owners.release(client)  # a node that reconnects sends its ids again
         with contextlib.suppress(KeyError, ValueError, OSError):
             self._sel.unregister(client.sock)
@@ -258,7 +247,31 @@ class RelayServer:
 
     def _send(self, client: RelayClient, data: bytes, source: Any = None) -> None:
         """Write ``data`` (one whole frame) to ``client`` now, or queue it behind what
-        waits, in the queue of its ``source`` (the sending client; None: the relay)."""
+        waits, in the queue of its ``source`` (the sending client; None: the relay).
+
+        While a read is handled (:meth:`_read`), what goes to a client that has nothing
+        queued is gathered and written at the read's end in one go: the frames one read
+        brought (a plant's two of a step) wake each reader once.
+        """
+        gathered = self._gathered
+        if gathered is not None and not client.pending:
+            parts = gathered.get(client)
+            if parts is None:
+                gathered[client] = parts = [source]
+            parts.append(data)
+            return
+        self._write(client, data, source)
+
+    def _send_now(self, client: RelayClient, data: bytes) -> None:
+        """Write ``data`` to ``client`` now, after what was gathered for it (a reply the
+        caller drops the client after, when nothing of it is left queued)."""
+        gathered = self._gathered.pop(client, None) if self._gathered is not None else None
+        if gathered is not None:
+            source, *parts = gathered
+            self._write(client, b"".join(parts), source)
+        self._write(client, data)
+
+    def _write(self, client: RelayClient, data: bytes, source: Any = None) -> None:
         if not client.pending:
             try:
                 n = client.sock.send(data)
@@ -318,6 +331,16 @@ class RelayServer:
             self._sel.modify(client.sock, events, client)
 
     def _read(self, client: RelayClient) -> None:
+        self._gathered = {}
+        try:
+            self._read_frames(client)
+        finally:
+            gathered, self._gathered = self._gathered, None
+            for target, (source, *parts) in gathered.items():
+                if target in self._clients:
+                    self._write(target, b"".join(parts), source)
+
+    def _read_frames(self, client: RelayClient) -> None:
         try:
             chunk = client.sock.recv(1 << 16)
         except (BlockingIOError, InterruptedError):
@@ -376,7 +399,7 @@ class RelayServer:
             body = b"drillbench CAN relay: WebSocket clients only (python-can-remote)\n"
             client.closing = True
             client.inbox.clear()
-            self._send(
+            self._send_now(
                 client,
                 b"HTTP/1.1 404 Not Found\r\nContent-Type: text/plain\r\n"
                 + f"Content-Length: {len(body)}\r\nConnection: close\r\n\r\n".encode()
@@ -454,7 +477,7 @@ class RelayServer:
                 self._send(client, frame_bytes(_PONG, payload))
             elif opcode == _CLOSE:
                 client.closing = True
-                self._send(client, frame_bytes(_CLOSE, payload[:2]))
+                self._send_now(client, frame_bytes(_CLOSE, payload[:2]))
                 with contextlib.suppress(OSError):
                     client.sock.shutdown(socket.SHUT_WR)
                 if not client.pending:
@@ -472,11 +495,10 @@ class RelayServer:
         elif kind == "message":
             self._relay(client, frame_from_json(payload))
         elif kind == "periodic_start":
-            self._periodic_start(client, periodic_start(payload, self.limits.min_period_s))
+            start = periodic_start(payload, self.limits.min_period_s)
+            self._tasks.start(client, start, time.monotonic())
         elif kind == "periodic_stop":
-            task_id = client.tasks.pop(periodic_stop(payload), None)
-            if task_id is not None:
-                self._tasks.pop(task_id, None)
+            self._tasks.stop(client, periodic_stop(payload))
         else:
             raise RelayInputError("unknown_event", f"unknown event type {kind[:40]!r}")
 
@@ -500,7 +522,13 @@ class RelayServer:
         now = time.time()
         binary = None
         text = None
-        for client in list(self._clients):
+        clients = self._clients
+        if clients[0] is not sender:
+            # The latest sender first: in a lockstep ping-pong it is the one waiting for
+            # this frame, and a recorder that only listens is woken after it.  (Rebound,
+            # not changed in place: stats() copies the list from another thread.)
+            self._clients = clients = [sender, *(c for c in clients if c is not sender)]
+        for client in tuple(clients):
             if client is sender or not client.joined or client.closing:
                 continue
             if client.binary:
@@ -512,52 +540,18 @@ class RelayServer:
                     text = frame_bytes(_TEXT, frame.json_event(now).encode())
                 self._send(client, text, sender)
 
-    def _periodic_start(self, client: RelayClient, start: Any) -> None:
-        if not client.joined:
-            raise RelayInputError("not_joined", "a periodic task before bus_request")
-        arb_id = start.frame.arbitration_id
-        old = client.tasks.get(arb_id)
-        if old is not None and old in self._tasks:  # modify the running task's data
-            self._tasks[old].frame = start.frame
-            return
-        limits = self.limits
-        rate = sum(1.0 / t.period_s for t in self._tasks.values()) + 1.0 / start.period_s
-        if len(client.tasks) >= limits.max_tasks_per_client or rate > limits.max_periodic_rate_hz:
-            raise RelayInputError(
-                "too_many_tasks",
-                f"{len(client.tasks)} tasks, {rate:.0f} frames/s with this one: the relay "
-                f"runs {limits.max_tasks_per_client} per client, "
-                f"{limits.max_periodic_rate_hz:g} frames/s in all",
-            )
-        task_id = next(self._ids)
-        now = time.monotonic()
-        until = now + start.duration_s if start.duration_s else None
-        self._tasks[task_id] = _Periodic(client, start.frame, start.period_s, until)
-        client.tasks[arb_id] = task_id
-        heapq.heappush(self._timers, (now, task_id))
-
     def _run_timers(self) -> None:
-        now = time.monotonic()
-        while self._timers and self._timers[0][0] <= now:
-            due, task_id = heapq.heappop(self._timers)
-            task = self._tasks.get(task_id)
-            if task is None or task.client not in self._clients:
-                self._tasks.pop(task_id, None)
-                continue
-            if task.until is not None and due > task.until:
-                self._tasks.pop(task_id, None)
-                task.client.tasks = {a: t for a, t in task.client.tasks.items() if t != task_id}
+        for task in self._tasks.due(time.monotonic(), self._clients):
+            if task.client not in self._clients:  # dropped by a send before it
                 continue
             task.client.refill(self.limits)
             if task.client.credit < 0:  # its tasks count against its rate too: skip one
                 self._counts["throttled"] += 1
-            else:
-                try:
-                    self._relay(task.client, task.frame)
-                except RelayInputError as err:  # started before bus_request
-                    self._reject(task.client, err)
-            # Never in the past: a late loop skips sends rather than bursts them.
-            heapq.heappush(self._timers, (max(due + task.period_s, now), task_id))
+                continue
+            try:
+                self._relay(task.client, task.frame)
+            except RelayInputError as err:  # started before bus_request
+                self._reject(task.client, err)
 
 
 class RelayServerThread(ServedInThread):

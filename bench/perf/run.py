@@ -9,7 +9,8 @@ relay), three processes on the bus (plant, controller, orchestrator) plus the re
   by side in one run on the same machine load.  ``overhead_pct`` is the run's wall time
   (START to the end) over recording off's; ``orchestrator_cpu_s`` what the orchestrator
   process spent (the recorder runs next to the lockstep ping-pong, so its CPU shows here
-  more than in the wall time while a core is free);
+  more than in the wall time while a core is free); ``cpu_us_per_step`` what every process
+  of the run spent (orchestrator, nodes, relay: the load-free part of the figure);
 * recording off and MCAP over python-can-remote's own server, the peer: ``vs_peer`` is the
   relay's real-time factor over the server's in the same case;
 * a realtime run at 100 Hz with MCAP: the plant's wake-up lateness (jitter)
@@ -22,6 +23,7 @@ most 15 % slower than recording off.
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -45,16 +47,25 @@ def _lockstep(case: str, sim_s: float, folder: Path, bus: str) -> dict[str, Any]
         rerun="save" if "Rerun" in case else "off",
     )
     cpu0 = time.process_time()
+    children0 = _children_cpu_s()
     outcome = run_scenario(scenario, options)
     cpu = time.process_time() - cpu0
+    others = _children_cpu_s() - children0
     steps = len(outcome.result)
     return {
         "orchestrator_cpu_s": cpu,
+        "cpu_us_per_step": 1e6 * (cpu + others) / max(steps, 1),
         "wall_s": outcome.wall_s,
         "steps": steps,
         "frames": outcome.frames,
         "realtime_factor": steps * scenario.control_period_s / outcome.wall_s,
     }
+
+
+def _children_cpu_s() -> float:
+    """CPU time of this process's children reaped so far (the nodes, the relay), s."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _realtime(sim_s: float, folder: Path) -> dict[str, Any]:
@@ -78,6 +89,7 @@ def _lockstep_row(
         "steps_per_s": got["steps"] / got["wall_s"],
         "overhead_pct": overhead_pct,
         "orchestrator_cpu_s": got["orchestrator_cpu_s"],
+        "cpu_us_per_step": got["cpu_us_per_step"],
         "jitter_p50_us": nan,
         "jitter_p99_us": nan,
         "jitter_max_us": nan,
@@ -122,7 +134,9 @@ def run(args: argparse.Namespace) -> list[dict]:
         rows.append(row)
     for case, got in legacy.items():
         name = f"lockstep, recording {case}" if case == "off" else f"lockstep, {case}"
-        rows.append(_lockstep_row(name, "remote (python-can-remote server)", sim_s, got, nan))
+        # the server is not a child reaped during the run: its CPU is not in the figure
+        peer = {**got, "cpu_us_per_step": nan}
+        rows.append(_lockstep_row(name, "remote (python-can-remote server)", sim_s, peer, nan))
     rows.append(
         {
             "case": f"realtime 100 Hz, MCAP ({realtime['priority'] or 'normal priority'})",
@@ -133,6 +147,7 @@ def run(args: argparse.Namespace) -> list[dict]:
             "steps_per_s": realtime["ticks"] / rt_s,
             "overhead_pct": nan,
             "orchestrator_cpu_s": nan,
+            "cpu_us_per_step": nan,
             "jitter_p50_us": realtime["jitter_p50_us"],
             "jitter_p99_us": realtime["jitter_p99_us"],
             "jitter_max_us": realtime["jitter_max_us"],

@@ -401,9 +401,17 @@ class RunSession:
         """Bus frames for up to ``slice_s``, then every side channel, then the children."""
         deadline = time.monotonic_ns() + round(slice_s * NS_PER_S)
         sup = self.supervisor
+        # Lockstep: the frames that wait are read in one go per slice, and the slice's rest
+        # is spent waiting on the side channels, not the bus: a frame then wakes no one,
+        # and the ping-pong of the nodes does not pay for waking the recorder at each hop
+        # (docs/performance.md).  Realtime reads each frame as it comes: its receive time
+        # is the log's time.
+        batched = self.options.clock == "lockstep"
+        readers = [c.channel for c in self.children.values() if not c.channel.eof]
         if sup is not None and not self._bus_lost:
             try:
-                while sup.poll(deadline) is not None:
+                until = time.monotonic_ns() if batched else deadline
+                while sup.poll(until) is not None:
                     if time.monotonic_ns() >= deadline:
                         break
             except BusLostError:
@@ -413,8 +421,13 @@ class RunSession:
                     raise
                 self._bus_lost = True
         else:
-            time.sleep(slice_s)
-        readers = [c.channel for c in self.children.values() if not c.channel.eof]
+            batched = True
+        if batched:
+            left_s = max(0.0, (deadline - time.monotonic_ns()) / NS_PER_S)
+            if readers:
+                select.select(readers, [], [], left_s)
+            else:
+                time.sleep(left_s)
         if readers:
             ready, _, _ = select.select(readers, [], [], 0)
             for child in self.children.values():

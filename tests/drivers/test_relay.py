@@ -171,3 +171,70 @@ def test_a_client_sees_the_relay_close_cleanly_not_its_socket_drop():
     finally:
         for bus in (a, b):
             close_bus(bus)
+
+
+class _LoggedSocket:
+    """A relay-side client socket that logs each write (who, what) in a shared list."""
+
+    def __init__(self, sock: socket.socket, name: str, log: list) -> None:
+        self._sock, self._name, self._log = sock, name, log
+
+    def send(self, data) -> int:
+        self._log.append((self._name, bytes(data)))
+        return self._sock.send(data)
+
+    def __getattr__(self, attr: str):
+        return getattr(self._sock, attr)
+
+
+def _logged_members(relay, names: tuple[str, ...]) -> tuple[list, list]:
+    """Raw members joined in the order of ``names``, their relay-side sockets logged."""
+    from tests.drivers.bus_abuse import RawClient
+
+    host, port = relay._server.server_address
+    members, log = [], []
+    for _ in names:
+        members.append(RawClient(host, port))
+        members[-1].sync()
+    served = relay._server._clients
+    assert len(served) == len(names)
+    for client, name in zip(list(served), names, strict=True):  # in the order they joined
+        client.sock = _LoggedSocket(client.sock, name, log)
+    return members, log
+
+
+def test_the_frames_of_one_read_reach_each_reader_in_one_write():
+    with RelayServerThread() as relay:
+        (sender, reader), log = _logged_members(relay, ("sender", "reader"))
+        try:
+            frames = [(0x130, b"\x01" * 8), (0x120, b"\x02" * 8)]
+            sock, written = sender.sock, bytearray()
+            sender.sock = type("Collect", (), {"sendall": staticmethod(written.extend)})()
+            for arb, data in frames:
+                sender.send_can(arb, data)
+            sender.sock = sock
+            sock.sendall(bytes(written))  # both frames in one write: one read of the relay
+            assert [reader.read_can(5.0) for _ in frames] == frames
+            writes = [data for who, data in log if who == "reader"]
+            assert len(writes) == 1 and writes[0].count(b"\x82") >= 2, writes
+        finally:
+            for m in (sender, reader):
+                m.close()
+
+
+def test_a_frame_goes_first_to_the_member_that_sent_last():
+    """The member waiting for an answer (it sent last) is written to before a listener."""
+    with RelayServerThread() as relay:
+        (listener, plant, controller), log = _logged_members(
+            relay, ("listener", "plant", "controller")
+        )
+        try:
+            plant.send_can(0x120, b"\x01" * 8)
+            assert controller.read_can(5.0)[0] == 0x120 and listener.read_can(5.0)[0] == 0x120
+            log.clear()
+            controller.send_can(0x110, b"\x02" * 8)
+            assert plant.read_can(5.0)[0] == 0x110 and listener.read_can(5.0)[0] == 0x110
+            assert [who for who, _ in log] == ["plant", "listener"]
+        finally:
+            for m in (listener, plant, controller):
+                m.close()
