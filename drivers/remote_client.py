@@ -41,23 +41,26 @@ class BufferedWebSocket(WebSocket):
 
     def __init__(self, url: str, protocols: list[str], ssl_context: Any = None) -> None:
         self._inbox = bytearray()
+        self._at = 0  # where the unread part of the buffer starts
         self._held: list[bytes] | None = None
         super().__init__(url, protocols, ssl_context=ssl_context)
 
     def _has_frame(self) -> bool:
         """Whether the buffer holds a whole frame (server frames are not masked)."""
-        buf = self._inbox
-        if len(buf) < 2:
+        buf, at = self._inbox, self._at
+        avail = len(buf) - at
+        if avail < 2:
             return False
-        length = buf[1] & 0x7F
-        head = 2 + (2 if length == 126 else 8 if length == 127 else 0) + (4 if buf[1] & 0x80 else 0)
-        if len(buf) < head:
+        b2 = buf[at + 1]
+        length = b2 & 0x7F
+        head = 2 + (2 if length == 126 else 8 if length == 127 else 0) + (4 if b2 & 0x80 else 0)
+        if avail < head:
             return False
         if length == 126:
-            length = int.from_bytes(buf[2:4], "big")
+            length = int.from_bytes(buf[at + 2 : at + 4], "big")
         elif length == 127:
-            length = int.from_bytes(buf[2:10], "big")
-        return len(buf) >= head + length
+            length = int.from_bytes(buf[at + 2 : at + 10], "big")
+        return avail >= head + length
 
     def wait(self, timeout: float | None = None) -> bool:
         """Whether a whole frame is buffered within ``timeout`` s (None: no limit).
@@ -84,13 +87,21 @@ class BufferedWebSocket(WebSocket):
 
     def _read_exactly(self, n: int) -> bytearray:
         buf = self._inbox
-        while len(buf) < n:
+        while len(buf) - self._at < n:
             chunk = self.socket.recv(READ_CHUNK)
             if not chunk:
                 raise WebsocketClosed(1006, "Socket closed unexpectedly")
             buf += chunk
-        out = buf[:n]
-        del buf[:n]
+        at = self._at
+        out = buf[at : at + n]
+        at += n
+        if at == len(buf):  # all read: start over (the usual case)
+            buf.clear()
+            at = 0
+        elif at > READ_CHUNK:  # a backlog: drop what was read now and then, not per frame
+            del buf[:at]
+            at = 0
+        self._at = at
         return out
 
     def send_frame(self, opcode: int, data: bytes | bytearray = b"") -> None:

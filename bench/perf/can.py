@@ -6,6 +6,9 @@ figure is the transport's and the codec's cost: over ``virtual`` in one thread, 
 ``remote`` between two processes, and over ``socketcan:vcan0`` where it exists; plus
 the real paper-a plant and stiff PI over ``virtual`` for scale.
 
+``drillbench perf remote-client``: CPU per frame sent and received by the ``remote`` bus's
+client (:mod:`drivers.remote_client`) beside python-can-remote's own, over one relay.
+
 ``drillbench perf can-load``: frames and bits per second the bench puts on a classical
 CAN bus at 1 Mbit/s and 500 kbit/s for 100 Hz and 1 kHz control, against capacity, with
 worst-case stuffing and with the stuffing measured on real paper-a traffic.
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import select
 import subprocess
@@ -182,6 +186,75 @@ def lockstep_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
             {"bus": bus, "nodes": what, "steps_per_s": round(rate), "round_trip_us": 1e6 / rate}
         )
     return rows
+
+
+# --------------------------------------------------------------------------- client
+def _client_cpu_us(make: Any, relay: Any, frames: int) -> tuple[float, float]:
+    """CPU of this thread per frame sent and per frame received (two clients of ``make``;
+    the frames are read once the relay has passed them all on)."""
+    import can
+
+    from drivers.bus import close_bus
+
+    a, b = make(), make()
+    msg = can.Message(arbitration_id=0x120, data=bytes(8), is_extended_id=False)
+    try:
+        relayed = relay.stats()["frames"]
+        t0 = time.thread_time()
+        for _ in range(frames):
+            a.send(msg)
+        send = time.thread_time() - t0
+        deadline = time.monotonic() + 30.0
+        while relay.stats()["frames"] < relayed + frames and time.monotonic() < deadline:
+            time.sleep(0.01)
+        t0 = time.thread_time()
+        got = 0
+        while got < frames:
+            got += b.recv(5.0) is not None
+        recv = time.thread_time() - t0
+    finally:
+        close_bus(a)
+        close_bus(b)
+    return 1e6 * send / frames, 1e6 * recv / frames
+
+
+def client_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The ``remote`` bus's client beside python-can-remote's own, over one relay.
+
+    CPU of this thread per frame sent and received (the relay runs in a thread of its own,
+    not counted; the frames are read once they have all arrived: the client's own work),
+    the two clients in turn, ``rounds`` times, the lowest of each counting.
+    """
+    from can_remote.client import RemoteBus
+
+    from drivers.remote_client import RemoteClientBus
+    from drivers.remote_relay import RelayServerThread
+
+    quick = getattr(args, "quick", False)
+    frames, rounds = (2000, 3) if quick else (10000, 5)
+    clients = {
+        "the bench's (drivers.remote_client)": RemoteClientBus,
+        "python-can-remote's RemoteBus": RemoteBus,
+    }
+    best: dict[str, tuple[float, float]] = {}
+    with RelayServerThread() as relay:
+        for i in range(rounds):
+            order = list(clients) if i % 2 == 0 else list(clients)[::-1]
+            for name in order:
+                send, recv = _client_cpu_us(lambda c=clients[name]: c(relay.url), relay, frames)
+                old = best.get(name, (math.inf, math.inf))
+                best[name] = (min(old[0], send), min(old[1], recv))
+    peer = best["python-can-remote's RemoteBus"]
+    return [
+        {
+            "client": name,
+            "send_cpu_us": send,
+            "recv_cpu_us": recv,
+            "send_vs_peer": peer[0] / send,
+            "recv_vs_peer": peer[1] / recv,
+        }
+        for name, (send, recv) in best.items()
+    ]
 
 
 # --------------------------------------------------------------------------- bus load
