@@ -209,6 +209,8 @@ class Port:
         """Put an already encoded frame on the bus again (lockstep retries)."""
         try:
             self.bus.send(msg, timeout=self.send_timeout_s)
+        except KeyboardInterrupt:  # a stop (Ctrl-C, a case's SIGTERM), not a lost bus
+            raise
         except Exception as err:  # every backend has its own errors; all mean the same
             raise BusLostError(f"{self.node}: cannot send on {self._bus_name()}: {err}") from err
         self.frames_tx += 1
@@ -257,6 +259,8 @@ class Port:
             timeout = 0.0 if remaining <= spin_ns else (remaining - spin_ns) / NS_PER_S
             try:
                 msg = self.bus.recv(timeout)
+            except KeyboardInterrupt:  # a stop (Ctrl-C, a case's SIGTERM), not a lost bus
+                raise
             except Exception as err:
                 raise BusLostError(
                     f"{self.node}: cannot receive on {self._bus_name()}: {err}"

@@ -25,6 +25,7 @@ from bench.campaign.case import (
     COMPLETED,
     ERROR,
     INTERRUPTED,
+    MCAP_NAME,
     TIMEOUT,
     CaseOutcome,
     CaseSpec,
@@ -63,7 +64,14 @@ def _child(spec: CaseSpec, out_dir: Path | None, write_fd: int) -> int:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, stop)
         outcome = run_case(spec, out_dir)
     except KeyboardInterrupt as err:
-        outcome = CaseOutcome(spec.case_id, INTERRUPTED, error=first_line(err))
+        # the run finalised its log on the way out: the case points at it
+        log = out_dir / MCAP_NAME if out_dir is not None else None
+        outcome = CaseOutcome(
+            spec.case_id,
+            INTERRUPTED,
+            error=first_line(err),
+            mcap_path=str(log) if log is not None and log.exists() else None,
+        )
     finally:
         signal.pthread_sigmask(signal.SIG_BLOCK, stop)
     data = pickle.dumps(outcome, protocol=pickle.HIGHEST_PROTOCOL)
