@@ -109,4 +109,5 @@ nav:
   - Development:
       - Architecture: architecture.md
       - SocketCAN tests in a VM: development/vcan-vm.md
+      - The tests on a slow or busy machine: development/testing.md
       - These docs: development/docs.md
