@@ -3,8 +3,9 @@ calls and less Python per frame.
 
 python-can-remote's :class:`~can_remote.client.RemoteBus` reads a frame with a
 ``select`` and two ``recv`` calls, and masks every byte it sends in a Python loop (with
-four calls to :mod:`random`): about 18 µs of a lockstep node's CPU per frame sent, more
-than encoding it.  :class:`RemoteClientBus` is that bus with its WebSocket replaced:
+four calls to :mod:`random`).  :class:`RemoteClientBus` is that bus with its WebSocket
+replaced (``drillbench perf remote-client``: about half the CPU per frame sent and
+received):
 
 * reads fill a buffer with one ``recv`` of whatever waits, and frames come out of the
   buffer (no ``select`` while one is there); half a frame never blocks a wait beyond its
