@@ -80,8 +80,10 @@ class FrameEvent:
 
 Tap = Callable[[FrameEvent], None]
 
-#: Frames read past a deadline before :meth:`Port.receive` gives up (flood bound).
-_MAX_LATE_READS = 64
+#: Frames already waiting that are still read past a deadline before it counts (a flood
+#: bound): by :meth:`Port.receive` within a call, by the node loop across calls
+#: (:meth:`drivers.runtime.NodeLoop.poll`).
+LATE_READS = 64
 
 
 class Port:
@@ -118,6 +120,7 @@ class Port:
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.bus = bus
+        self._hold = getattr(bus, "hold", None)  # looked up once: together() runs each step
         self.codec = codec
         self.node = node
         self.link = link
@@ -194,8 +197,7 @@ class Port:
         """Frames sent in the block reach the bus together at its end, where the bus can
         (the ``remote`` client writes them in one go: :mod:`drivers.remote_client`);
         elsewhere each goes out as it is sent."""
-        hold = getattr(self.bus, "hold", None)
-        return hold() if hold is not None else contextlib.nullcontext()
+        return self._hold() if self._hold is not None else contextlib.nullcontext()
 
     def _transmit(self, name: str, values: Mapping[str, Any], step: int | None = None) -> Any:
         data = self.codec.encode(name, values, step=step)
@@ -247,7 +249,7 @@ class Port:
                     assert self.link is not None
                     return _with_values(frame, self.link.quantise(frame.name, frame.values))
             if now >= until_ns:
-                if drained or late_reads >= _MAX_LATE_READS:
+                if drained or late_reads >= LATE_READS:
                     return None
                 late_reads += 1
             wake = until_ns

@@ -77,20 +77,46 @@ def accept_key(key: str) -> str:
     return base64.b64encode(hashlib.sha1(key.encode("ascii") + _GUID).digest()).decode()
 
 
-def frame_bytes(opcode: int, payload: bytes | bytearray) -> bytes:
-    """One unmasked (server → client) WebSocket frame."""
+def frame_bytes(opcode: int, payload: bytes | bytearray, mask: bytes | None = None) -> bytes:
+    """One WebSocket frame: unmasked (server → client), or masked with the 4-byte
+    ``mask`` (client → server)."""
     n = len(payload)
+    masked = 0x80 if mask is not None else 0
     if n <= 125:
-        head = bytes((0x80 | opcode, n))
+        head = bytes((0x80 | opcode, masked | n))
     elif n <= 0xFFFF:
-        head = bytes((0x80 | opcode, 126)) + struct.pack(">H", n)
+        head = bytes((0x80 | opcode, masked | 126)) + struct.pack(">H", n)
     else:
-        head = bytes((0x80 | opcode, 127)) + struct.pack(">Q", n)
-    return head + bytes(payload)
+        head = bytes((0x80 | opcode, masked | 127)) + struct.pack(">Q", n)
+    if mask is None:
+        return head + bytes(payload)
+    return head + mask + unmask(payload, mask)  # masking is the same XOR
+
+
+def frame_header(buf: bytes | bytearray, at: int = 0) -> tuple[int, int] | None:
+    """Where the payload of the WebSocket frame at ``buf[at]`` starts (after its mask,
+    if any) and how long it is; None while its length field has not all arrived."""
+    avail = len(buf) - at
+    if avail < 2:
+        return None
+    b2 = buf[at + 1]
+    length = b2 & 0x7F
+    start = at + 2
+    if length == 126:
+        if avail < 4:
+            return None
+        (length,) = struct.unpack_from(">H", buf, start)
+        start += 2
+    elif length == 127:
+        if avail < 10:
+            return None
+        (length,) = struct.unpack_from(">Q", buf, start)
+        start += 8
+    return start + (4 if b2 & 0x80 else 0), length
 
 
 def unmask(data: bytes | bytearray | memoryview, mask: bytes) -> bytes:
-    """A client frame's payload, unmasked with its 4-byte ``mask``."""
+    """A client frame's payload, unmasked with its 4-byte ``mask`` (or masked: one XOR)."""
     n = len(data)
     if n == 0:
         return b""

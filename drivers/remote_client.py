@@ -10,8 +10,9 @@ received):
 * reads fill a buffer with one ``recv`` of whatever waits, and frames come out of the
   buffer (no ``select`` while one is there); half a frame never blocks a wait beyond its
   timeout;
-* a frame is masked in one integer XOR (RFC 6455 asks a client to mask; the key is
-  still random);
+* a frame is framed and masked as the relay frames and unmasks them
+  (:func:`drivers.relay_messages.frame_bytes`: one integer XOR; RFC 6455 asks a client to
+  mask, and the key is still random);
 * :meth:`RemoteClientBus.hold` keeps what is sent until the block ends and writes it in
   one ``sendall``: two frames of one step wake their reader once, not twice.
 
@@ -33,6 +34,8 @@ from typing import Any
 from can_remote.client import DEFAULT_SSL_CONTEXT, RemoteBus, RemoteClientProtocol
 from can_remote.websocket import WebSocket, WebsocketClosed
 
+from drivers.relay_messages import frame_bytes, frame_header
+
 #: Bytes one ``recv`` asks for (what waits is usually a few frames of ~30 bytes).
 READ_CHUNK = 1 << 16
 
@@ -47,21 +50,9 @@ class BufferedWebSocket(WebSocket):
         super().__init__(url, protocols, ssl_context=ssl_context)
 
     def _has_frame(self) -> bool:
-        """Whether the buffer holds a whole frame (server frames are not masked)."""
-        buf, at = self._inbox, self._at
-        avail = len(buf) - at
-        if avail < 2:
-            return False
-        b2 = buf[at + 1]
-        length = b2 & 0x7F
-        head = 2 + (2 if length == 126 else 8 if length == 127 else 0) + (4 if b2 & 0x80 else 0)
-        if avail < head:
-            return False
-        if length == 126:
-            length = int.from_bytes(buf[at + 2 : at + 4], "big")
-        elif length == 127:
-            length = int.from_bytes(buf[at + 2 : at + 10], "big")
-        return avail >= head + length
+        """Whether the buffer holds a whole frame."""
+        header = frame_header(self._inbox, self._at)
+        return header is not None and len(self._inbox) >= header[0] + header[1]
 
     def wait(self, timeout: float | None = None) -> bool:
         """Whether a whole frame is buffered within ``timeout`` s (None: no limit).
@@ -106,22 +97,7 @@ class BufferedWebSocket(WebSocket):
         return out
 
     def send_frame(self, opcode: int, data: bytes | bytearray = b"") -> None:
-        n = len(data)
-        if n <= 125:
-            head = bytes((0x80 | opcode, 0x80 | n))
-        elif n <= 0xFFFF:
-            head = bytes((0x80 | opcode, 0x80 | 126)) + n.to_bytes(2, "big")
-        else:
-            head = bytes((0x80 | opcode, 0x80 | 127)) + n.to_bytes(8, "big")
-        mask = random.getrandbits(32).to_bytes(4, "little")
-        if n:
-            key = (mask * (n // 4 + 1))[:n]
-            body = (int.from_bytes(data, "little") ^ int.from_bytes(key, "little")).to_bytes(
-                n, "little"
-            )
-        else:
-            body = b""
-        frame = head + mask + body
+        frame = frame_bytes(opcode, data, mask=random.getrandbits(32).to_bytes(4, "little"))
         with self._send_lock:
             if self.closed:
                 return

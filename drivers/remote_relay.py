@@ -45,6 +45,7 @@ from drivers.relay_messages import (
     frame_bytes,
     frame_from_binary,
     frame_from_json,
+    frame_header,
     parse_event,
     periodic_start,
     periodic_stop,
@@ -427,29 +428,16 @@ class RelayServer:
         buf = client.inbox
         pos = 0
         while client in self._clients and not client.closing and client.credit >= 0:
-            avail = len(buf) - pos
-            if avail < 2:
+            header = frame_header(buf, pos)
+            if header is None:
                 break
-            b1, b2 = buf[pos], buf[pos + 1]
-            length = b2 & 0x7F
-            at = pos + 2
-            if length == 126:
-                if avail < 4:
-                    break
-                (length,) = struct.unpack_from(">H", buf, at)
-                at += 2
-            elif length == 127:
-                if avail < 10:
-                    break
-                (length,) = struct.unpack_from(">Q", buf, at)
-                at += 8
+            at, length = header
             if length > self.limits.max_message_bytes:
                 self._rejected["too_large"] += 1
                 self._drop(client)
                 return
-            masked = b2 & 0x80
-            mask = bytes(buf[at : at + 4]) if masked else b""
-            at += 4 if masked else 0
+            b1, masked = buf[pos], buf[pos + 1] & 0x80
+            mask = bytes(buf[at - 4 : at]) if masked else b""
             end = at + length
             if end > len(buf):
                 break

@@ -30,15 +30,12 @@ from bench.units import NS_PER_S, seconds_to_ns
 from drivers.clocks import frozen_gc
 from drivers.codec import DecodedFrame
 from drivers.faults import RepeatedFrameError, StaleFrameError
-from drivers.port import Port
+from drivers.port import LATE_READS, Port
 
 logger = logging.getLogger(__name__)
 
 #: Frames a loop reads ahead at most when it looks for the newest of a kind.
 _MAX_COALESCED = 256
-#: Frames already waiting that a loop reads past a role's deadline before it fires
-#: (:meth:`NodeLoop.poll`).
-LATE_FRAMES_BEFORE_WAKEUP = 64
 
 
 class NodeState(enum.IntEnum):
@@ -228,7 +225,7 @@ class NodeLoop:
             # past the deadline, frames already waiting are read before it fires: a stall of
             # this process (a loaded machine, one thread polling two roles) left them there,
             # not a silent bus; bounded, so a flood cannot hold the deadline off
-            while wake is not None and now >= wake and late < LATE_FRAMES_BEFORE_WAKEUP:
+            while wake is not None and now >= wake and late < LATE_READS:
                 frame = self.port.receive(now)
                 if frame is None:
                     break

@@ -165,6 +165,29 @@ class RawClient:
             self.sock.close()
 
 
+def serve_upgrade(conn: socket.socket) -> None:
+    """The server side of a client's start, as a fake server gives it: the WebSocket
+    upgrade (``can.binary+json.v1``), then a ``bus_response`` to its ``bus_request``."""
+    from drivers.relay_messages import accept_key, frame_bytes
+
+    head = b""
+    while b"\r\n\r\n" not in head:
+        head += conn.recv(4096)
+    key = next(
+        line.split(b":", 1)[1].strip().decode()
+        for line in head.split(b"\r\n")
+        if line.lower().startswith(b"sec-websocket-key")
+    )
+    conn.sendall(
+        b"HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\n"
+        b"Connection: Upgrade\r\nSec-WebSocket-Accept: " + accept_key(key).encode()
+        + b"\r\nSec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n"
+    )  # fmt: skip
+    conn.recv(4096)  # the bus_request
+    reply = {"type": "bus_response", "payload": {"channel_info": "fake"}}
+    conn.sendall(frame_bytes(0x1, json.dumps(reply).encode()))
+
+
 def _parse(buf: bytearray) -> tuple[int, bytes] | None:
     if len(buf) < 2:
         return None

@@ -280,29 +280,13 @@ class _FakeRelay:
         self.thread.start()
 
     def _serve(self) -> None:
-        import json
 
-        from drivers.relay_messages import accept_key, frame_bytes
-        from tests.drivers.bus_abuse import flood_blob
+        from drivers.relay_messages import frame_bytes
+        from tests.drivers.bus_abuse import flood_blob, serve_upgrade
 
         conn, _ = self.listen.accept()
         with conn:
-            head = b""
-            while b"\r\n\r\n" not in head:
-                head += conn.recv(4096)
-            key = next(
-                line.split(b":", 1)[1].strip().decode()
-                for line in head.split(b"\r\n")
-                if line.lower().startswith(b"sec-websocket-key")
-            )
-            conn.sendall(
-                b"HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\n"
-                b"Connection: Upgrade\r\nSec-WebSocket-Accept: " + accept_key(key).encode()
-                + b"\r\nSec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n"
-            )  # fmt: skip
-            conn.recv(4096)  # bus_request
-            reply = {"type": "bus_response", "payload": {"channel_info": "fake"}}
-            conn.sendall(frame_bytes(0x1, json.dumps(reply).encode()))
+            serve_upgrade(conn)
             self.joined = True
             if self.mode == "vanish":
                 return

@@ -12,10 +12,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.bus import close_bus, open_bus
-from drivers.relay_messages import accept_key, frame_bytes
+from drivers.relay_messages import frame_bytes
 from drivers.remote_client import RemoteClientBus
 from drivers.remote_relay import RelayServerThread
 from drivers.remote_server import RemoteServerThread
+from tests.drivers.bus_abuse import serve_upgrade
 
 
 @pytest.fixture(scope="module")
@@ -159,22 +160,7 @@ def test_frames_written_together_or_in_pieces_are_read_whole():
     def serve() -> None:
         conn, _ = listen.accept()
         with conn:
-            head = b""
-            while b"\r\n\r\n" not in head:
-                head += conn.recv(4096)
-            key = next(
-                line.split(b":", 1)[1].strip().decode()
-                for line in head.split(b"\r\n")
-                if line.lower().startswith(b"sec-websocket-key")
-            )
-            conn.sendall(
-                b"HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\n"
-                b"Connection: Upgrade\r\nSec-WebSocket-Accept: " + accept_key(key).encode()
-                + b"\r\nSec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n"
-            )  # fmt: skip
-            conn.recv(4096)  # the bus_request
-            conn.sendall(frame_bytes(0x1, b'{"type": "bus_response", "payload": '
-                                          b'{"channel_info": "fake"}}'))  # fmt: skip
+            serve_upgrade(conn)
             for chunk in chunks:
                 if not go_on.acquire(timeout=30.0):
                     return

@@ -15,9 +15,8 @@ from drivers.controller_role import ControllerConfig, ControllerRole
 from drivers.handshake import PlantConfig, plant_role, unwrap_step
 from drivers.impairments import LinkImpairments, PathImpairment
 from drivers.link import Link
-from drivers.port import Port
+from drivers.port import LATE_READS, Port
 from drivers.runtime import (
-    LATE_FRAMES_BEFORE_WAKEUP,
     BenchCommand,
     NodeLoop,
     NodeState,
@@ -560,7 +559,7 @@ def test_a_flood_past_the_deadline_cannot_hold_the_deadline_off():
         left = 0
         while loop.port.receive(0) is not None:
             left += 1
-        assert left >= 500 - 1 - LATE_FRAMES_BEFORE_WAKEUP
+        assert left >= 500 - 1 - LATE_READS
     finally:
         for bus in buses:
             bus.shutdown()
