@@ -1,8 +1,9 @@
 """The one codec of the CAN contract: physical values ↔ frame bytes, through the DBC.
 
-Everything that goes on the bus is encoded here, with cantools, from
-``drivers/drillbench.dbc``; everything read from the bus is decoded here.  Nothing
-else happens here: no timing, no impairments, no state.  Checks are strict and every
+Everything that goes on the bus is encoded here, from the frames
+``drivers/drillbench.dbc`` declares (:mod:`drivers.frame_spec`: read once with cantools;
+each signal then costs a few integer operations); everything read from the bus is decoded
+here.  Nothing else happens here: no timing, no impairments, no state.  Checks are strict and every
 failure is a :class:`~drivers.faults.FrameFaultError` subclass naming the frame, the signal
 and the value, so callers can count them per kind:
 
@@ -30,14 +31,11 @@ fails it.
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import cantools
 
 from bench.errors import ConfigError
 from drivers.crc import RUN_ID_MAX, crc8_register, data_id, step_crc
@@ -50,93 +48,31 @@ from drivers.faults import (
     SignalSetError,
     UnknownFrameError,
 )
+from drivers.frame_spec import (
+    CRC_SIGNAL,
+    DBC_PATH,
+    ID_SPACING,
+    PROTOCOL_SIGNALS,
+    QUANTITY_OF_UNIT,
+    STEP_ATTRIBUTE,
+    FrameSpec,
+    SignalSpec,
+    frame_specs,
+    load_database,
+)
 
-#: The DBC file of the contract (shipped as package data).
-DBC_PATH = Path(__file__).with_name("drillbench.dbc")
+__all__ = [
+    "CRC_SIGNAL", "DBC_PATH", "MAX_NODE_OFFSET", "PROTOCOL_SIGNALS", "QUANTITY_OF_UNIT",
+    "STEP_ATTRIBUTE", "Codec", "DecodedFrame", "FrameSpec", "SignalSpec", "load_database",
+]  # fmt: skip
 
 #: Node offsets 0…15: the DBC's ids are 0x10 apart, so offsets never collide.
-MAX_NODE_OFFSET = 15
-_ID_SPACING = 0x10
+MAX_NODE_OFFSET = ID_SPACING - 1
 
-#: Signals that identify a frame in the protocol rather than carry a physical value:
-#: the link never delays or quantises them.
-PROTOCOL_SIGNALS = frozenset({"seq", "seq_echo", "alive", "crc", "counter"})
-
-#: Name of the CRC signal (the last byte of protected frames).
-CRC_SIGNAL = "crc"
-
-#: DBC message attribute naming the signal that carries the low bits of the frame's step.
-STEP_ATTRIBUTE = "E2EStepSignal"
-
-#: What a unit string means for quantisation (see :mod:`drivers.link`).
-QUANTITY_OF_UNIT = {"rad/s": "speed", "Nm": "torque"}
-
-
-# --------------------------------------------------------------------------- specs
-@dataclass(frozen=True)
-class SignalSpec:
-    """One signal as the DBC declares it.
-
-    Attributes
-    ----------
-    name, unit : str
-        DBC name and unit (``"rad/s"``, ``"Nm"``, ``""``).
-    scale, offset : float
-        physical = raw · scale + offset.
-    minimum, maximum : float
-        Declared physical range (inclusive).
-    raw_min, raw_max : int
-        The same range in raw counts.
-    choices : frozenset of int, optional
-        Allowed raw values when the signal is an enumeration.
-    quantity : str, optional
-        ``"speed"`` or ``"torque"`` (from the unit): what the link quantises.
-    """
-
-    name: str
-    unit: str
-    scale: float
-    offset: float
-    minimum: float
-    maximum: float
-    raw_min: int
-    raw_max: int
-    integer: bool
-    choices: frozenset[int] | None
-    choice_names: Mapping[int, str] = field(repr=False)
-    quantity: str | None
-    protocol: bool
-
-    @property
-    def resolution(self) -> float:
-        """Physical value of one raw count (the LSB on the wire)."""
-        return abs(self.scale)
-
-
-@dataclass(frozen=True)
-class FrameSpec:
-    """One frame as the DBC declares it (ids already carry the node offset)."""
-
-    name: str
-    base_id: int
-    frame_id: int
-    length: int
-    signals: Mapping[str, SignalSpec]
-    protected: bool
-    comment: str
-    step_signal: str | None = None
-    senders: frozenset[str] = frozenset()
-
-    @property
-    def step_modulo(self) -> int | None:
-        """How many steps the step signal counts before it wraps (``None``: no step)."""
-        if self.step_signal is None:
-            return None
-        return self.signals[self.step_signal].raw_max + 1
-
-    def content_signals(self) -> tuple[str, ...]:
-        """Signals carrying values (everything but sequence counters and the CRC)."""
-        return tuple(n for n, s in self.signals.items() if not s.protocol)
+# How encode and decode take a signal (from its spec, once): a counter (scale 1, offset
+# 0) takes an int as its raw value, a scaled signal a number rounded to its resolution;
+# anything else (choices, other integer scalings, other types) goes the long way.
+_COUNTER, _SCALED, _OTHER = 0, 1, 2
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,50 +102,22 @@ class DecodedFrame:
     data: bytes = b""
 
 
-@functools.lru_cache(maxsize=4)
-def load_database(path: str | Path = DBC_PATH) -> cantools.database.can.Database:
-    """The DBC, loaded strictly (overlapping or oversize signals are errors); cached."""
-    try:
-        return cantools.database.load_file(str(path), database_format="dbc", strict=True)
-    except (OSError, cantools.database.UnsupportedDatabaseFormatError) as err:
-        raise ConfigError(f"cannot load the CAN contract {path}: {err}") from err
+def _kind(sig: SignalSpec) -> int:
+    if sig.choices is not None:
+        return _OTHER
+    if sig.integer:
+        return _COUNTER if sig.scale == 1 and sig.offset == 0 else _OTHER
+    return _SCALED
 
 
-def _signal_spec(sig: Any) -> SignalSpec:
-    scale = sig.scale
-    offset = sig.offset
-    bits = sig.length
-    lo_raw = -(1 << (bits - 1)) if sig.is_signed else 0
-    hi_raw = (1 << (bits - 1)) - 1 if sig.is_signed else (1 << bits) - 1
-    minimum = sig.minimum if sig.minimum is not None else lo_raw * scale + offset
-    maximum = sig.maximum if sig.maximum is not None else hi_raw * scale + offset
-    raw_min = round((minimum - offset) / scale)
-    raw_max = round((maximum - offset) / scale)
-    if not (lo_raw <= raw_min <= raw_max <= hi_raw):
-        raise ConfigError(
-            f"DBC signal {sig.name}: range [{minimum}, {maximum}] does not fit {bits} bits"
-        )
-    choices = None
-    names: dict[int, str] = {}
-    if sig.choices:
-        names = {int(k): str(v) for k, v in sig.choices.items()}
-        choices = frozenset(names)
-    integer = float(scale).is_integer() and float(offset).is_integer()
-    return SignalSpec(
-        name=sig.name,
-        unit=sig.unit or "",
-        scale=scale,
-        offset=offset,
-        minimum=minimum,
-        maximum=maximum,
-        raw_min=raw_min,
-        raw_max=raw_max,
-        integer=integer,
-        choices=choices,
-        choice_names=names,
-        quantity=QUANTITY_OF_UNIT.get(sig.unit or ""),
-        protocol=sig.name in PROTOCOL_SIGNALS,
-    )
+def _plan(spec: FrameSpec) -> tuple[tuple[Any, ...], ...]:
+    """Per signal but the CRC, in the DBC's order: what encode and decode need of it."""
+    return tuple(
+        (n, s, _kind(s), (1 << s.bits) - 1, s.shift, s.big_endian,
+         (1 << (s.bits - 1)) if s.signed else 0)
+        for n, s in spec.signals.items()
+        if n != CRC_SIGNAL
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- codec
@@ -247,38 +155,14 @@ class Codec:
         self.run_id = run_id
         self.dbc_path = Path(dbc_path)
         self.database = load_database(self.dbc_path)
-        frames: dict[str, FrameSpec] = {}
-        self._messages: dict[str, Any] = {}
-        self._value_signals: dict[str, frozenset[str]] = {}  # what encode() takes, per frame
-        self._by_id: dict[int, str] = {}
-        self._bases: set[int] = set()
-        self._crc_seed: dict[str, int] = {}  # CRC register after the data ID (and step 0)
-        for msg in self.database.messages:
-            if msg.frame_id % _ID_SPACING or msg.is_extended_frame or msg.length > 8:
-                raise ConfigError(
-                    f"DBC frame {msg.name}: ids must be standard, multiples of 0x10, "
-                    f"and frames classical (<= 8 bytes)"
-                )
-            signals = {s.name: _signal_spec(s) for s in msg.signals}
-            frame_id = msg.frame_id + node_offset
-            step_signal = _step_signal(msg, signals)
-            frames[msg.name] = FrameSpec(
-                name=msg.name,
-                base_id=msg.frame_id,
-                frame_id=frame_id,
-                length=msg.length,
-                signals=signals,
-                protected=CRC_SIGNAL in signals,
-                comment=msg.comment or "",
-                step_signal=step_signal,
-                senders=frozenset(n.lower() for n in msg.senders or ()),
-            )
-            self._crc_seed[msg.name] = crc8_register(data_id(frame_id, run_id))
-            self._messages[msg.name] = msg
-            self._value_signals[msg.name] = frozenset(signals) - {CRC_SIGNAL}
-            self._by_id[frame_id] = msg.name
-            self._bases.add(msg.frame_id)
-        self.frames: Mapping[str, FrameSpec] = frames
+        self.frames: Mapping[str, FrameSpec] = frame_specs(self.database, node_offset)
+        self._by_id = {f.frame_id: n for n, f in self.frames.items()}
+        self._bases = {f.base_id for f in self.frames.values()}
+        # the CRC register after the data ID; each frame's signals as encode/decode take them
+        self._crc_seed = {
+            n: crc8_register(data_id(f.frame_id, run_id)) for n, f in self.frames.items()
+        }
+        self._plans = {n: _plan(f) for n, f in self.frames.items()}
 
     # ------------------------------------------------------------------ lookup
     def frame_id(self, name: str) -> int:
@@ -294,9 +178,9 @@ class Codec:
         name = self._by_id.get(frame_id)
         if name is not None:
             return name
-        if (frame_id & ~(_ID_SPACING - 1)) in self._bases:
+        if (frame_id & ~(ID_SPACING - 1)) in self._bases:
             raise ForeignFrameError(
-                f"id 0x{frame_id:03X} belongs to bench {frame_id % _ID_SPACING}, "
+                f"id 0x{frame_id:03X} belongs to bench {frame_id % ID_SPACING}, "
                 f"this is bench {self.node_offset}",
                 frame_id=frame_id,
             )
@@ -342,39 +226,63 @@ class Codec:
             the signal counts, or not one of its choices; or ``step`` does not end in
             the step signal's value.
         """
-        spec = self._frame(name)
-        expected = self._value_signals[name]
-        given = set(values)
-        if given != expected:
-            missing = sorted(expected - given)
-            unknown = sorted(given - expected)
-            parts = []
-            if missing:
-                parts.append(f"missing {', '.join(missing)}")
-            if unknown:
-                parts.append(f"unknown {', '.join(unknown)}")
-            raise SignalSetError(f"{name}: {'; '.join(parts)}", frame=name)
-        raw: dict[str, int] = {}
-        for sig_name in expected:
-            raw[sig_name] = self._to_raw(spec, spec.signals[sig_name], values[sig_name])
-        if spec.protected:
-            raw[CRC_SIGNAL] = 0
-        data = bytearray(
-            self._messages[name].encode(raw, scaling=False, padding=False, strict=False)
-        )
+        plan = self._plans.get(name)
+        if plan is None or len(values) != len(plan):
+            self._signal_set_error(name, values)
+        spec = self.frames[name]
+        step_name = spec.step_signal
+        low = 0
+        word = big = 0
+        for sig_name, sig, kind, mask, shift, big_endian, _ in plan:
+            try:
+                value = values[sig_name]
+            except KeyError:
+                self._signal_set_error(name, values)
+            t = type(value)
+            # the two common cases inline, the same arithmetic as _to_raw's
+            if (
+                kind == _SCALED
+                and (t is float or t is int or isinstance(value, float))
+                and (sig.minimum <= value <= sig.maximum)
+            ):
+                raw = round((value - sig.offset) / sig.scale)
+            elif kind == _COUNTER and t is int and sig.raw_min <= value <= sig.raw_max:
+                raw = value
+            else:
+                raw = self._to_raw(spec, sig, value)
+            if sig_name == step_name:
+                low = raw
+            if big_endian:
+                big |= (raw & mask) << shift
+            else:
+                word |= (raw & mask) << shift
+        if big:
+            word |= int.from_bytes(big.to_bytes(spec.length, "big"), "little")
+        data = bytearray(word.to_bytes(spec.length, "little"))
         if spec.protected:
             full = 0
-            if spec.step_signal is not None:
-                low = raw[spec.step_signal]
+            if step_name is not None:
                 full = low if step is None else step
-                if full < 0 or full % (spec.signals[spec.step_signal].raw_max + 1) != low:
+                if full < 0 or full % (spec.signals[step_name].raw_max + 1) != low:
                     raise SignalRangeError(
-                        f"{name}: step {full} does not end in {spec.step_signal}={low}",
+                        f"{name}: step {full} does not end in {step_name}={low}",
                         frame=name,
-                        signal=spec.step_signal,
+                        signal=step_name,
                     )
             data[-1] = self._crc(name, data, full)
         return bytes(data)
+
+    def _signal_set_error(self, name: str, values: Mapping[str, Any]) -> None:
+        expected = {n for n, *_ in self._plans[self._frame(name).name]}
+        given = set(values)
+        missing = sorted(expected - given)
+        unknown = sorted(map(str, given - expected))
+        parts = []
+        if missing:
+            parts.append(f"missing {', '.join(missing)}")
+        if unknown:
+            parts.append(f"unknown {', '.join(unknown)}")
+        raise SignalSetError(f"{name}: {'; '.join(parts)}", frame=name)
 
     def _crc(self, name: str, data: bytes | bytearray, step: int) -> int:
         return step_crc(self._crc_seed[name], step, data)
@@ -423,6 +331,22 @@ class Codec:
             )
         return raw_int
 
+    def _from_raw(self, frame: FrameSpec, sig: SignalSpec, r: int) -> int | float:
+        if not sig.raw_min <= r <= sig.raw_max or (
+            sig.choices is not None and r not in sig.choices
+        ):
+            shown = r * sig.scale + sig.offset
+            expect = _choices(sig) if sig.choices is not None else f"[{sig.minimum}, {sig.maximum}]"
+            raise SignalRangeError(
+                f"{frame.name}.{sig.name}={shown!r}{_unit(sig)} (raw {r}) is outside {expect}",
+                frame=frame.name,
+                signal=sig.name,
+                frame_id=frame.frame_id,
+            )
+        if sig.integer:
+            return r * int(sig.scale) + int(sig.offset)
+        return r * sig.scale + sig.offset
+
     def clamp(self, name: str, values: Mapping[str, Any]) -> tuple[dict[str, Any], tuple[str, ...]]:
         """``values`` with every finite out-of-range value clipped to its declared range.
 
@@ -467,6 +391,7 @@ class Codec:
             )
         name = self.frame_name(frame_id)
         spec = self.frames[name]
+        plan = self._plans[name]
         if len(data) != spec.length:
             raise DlcError(
                 f"{name}: {len(data)} data bytes, the DBC declares {spec.length}",
@@ -482,34 +407,21 @@ class Codec:
                     signal=CRC_SIGNAL,
                     frame_id=frame_id,
                 )
-        raw = self._messages[name].decode(
-            bytes(data), decode_choices=False, scaling=False, allow_excess=False
-        )
+        data = bytes(data)
+        word = int.from_bytes(data, "little")
+        big = int.from_bytes(data, "big")
         values: dict[str, Any] = {}
-        for sig_name, sig in spec.signals.items():
-            if sig_name == CRC_SIGNAL:
-                continue
-            r = int(raw[sig_name])
-            if not sig.raw_min <= r <= sig.raw_max or (
-                sig.choices is not None and r not in sig.choices
-            ):
-                shown = r * sig.scale + sig.offset
-                expect = (
-                    _choices(sig)
-                    if sig.choices is not None
-                    else (f"[{sig.minimum}, {sig.maximum}]")
-                )
-                raise SignalRangeError(
-                    f"{name}.{sig_name}={shown!r}{_unit(sig)} (raw {r}) is outside {expect}",
-                    frame=name,
-                    signal=sig_name,
-                    frame_id=frame_id,
-                )
-            if sig.integer:
-                values[sig_name] = r * int(sig.scale) + int(sig.offset)
-            else:
+        for sig_name, sig, kind, mask, shift, big_endian, sign in plan:
+            r = ((big if big_endian else word) >> shift) & mask
+            if r & sign:
+                r -= sign << 1
+            if kind == _SCALED and sig.raw_min <= r <= sig.raw_max:
                 values[sig_name] = r * sig.scale + sig.offset
-        return DecodedFrame(name, frame_id, values, timestamp, bytes(data))
+            elif kind == _COUNTER and sig.raw_min <= r <= sig.raw_max:
+                values[sig_name] = r
+            else:
+                values[sig_name] = self._from_raw(spec, sig, r)
+        return DecodedFrame(name, frame_id, values, timestamp, data)
 
     # ------------------------------------------------------------------ steps
     def step_matches(self, frame: DecodedFrame, step: int) -> bool:
@@ -548,29 +460,13 @@ class Codec:
     # ------------------------------------------------------------------ export
     def dbc_text(self) -> str:
         """The DBC with this bench's ids (for ``cantools decode`` of bench n > 0)."""
+        import cantools
+
         db = cantools.database.load_string(self.dbc_path.read_text(), database_format="dbc")
         for msg in db.messages:
             msg.frame_id += self.node_offset
         db.refresh()
         return db.as_dbc_string()
-
-
-def _step_signal(msg: Any, signals: Mapping[str, SignalSpec]) -> str | None:
-    attr = (msg.dbc.attributes if msg.dbc is not None else {}).get(STEP_ATTRIBUTE)
-    name = str(attr.value) if attr is not None else ""
-    if not name:
-        return None
-    if name not in signals or CRC_SIGNAL not in signals:
-        raise ConfigError(
-            f"DBC frame {msg.name}: {STEP_ATTRIBUTE} names {name!r}, which is not one of its "
-            f"signals (or the frame has no {CRC_SIGNAL})"
-        )
-    sig = signals[name]
-    if not sig.integer or sig.scale != 1 or sig.offset != 0 or sig.raw_min != 0:
-        raise ConfigError(f"DBC frame {msg.name}: step signal {name} must count from 0 by 1")
-    if (sig.raw_max + 1) & sig.raw_max:
-        raise ConfigError(f"DBC frame {msg.name}: step signal {name} must wrap at a power of two")
-    return name
 
 
 def _unit(sig: SignalSpec) -> str:

@@ -25,6 +25,7 @@ BENCHMARKS: dict[str, str] = {
     "can-lockstep": "bench.perf.can:lockstep_rows",
     "can-load": "bench.perf.can:bus_load_rows",
     "remote-client": "bench.perf.can:client_rows",
+    "codec": "bench.perf.can:codec_rows",
     "recording": "bench.perf.recording:run",
     "run": "bench.perf.run:run",
     "realtime": "bench.perf.realtime:run",

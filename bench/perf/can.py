@@ -9,6 +9,10 @@ the real paper-a plant and stiff PI over ``virtual`` for scale.
 ``drillbench perf remote-client``: CPU per frame sent and received by the ``remote`` bus's
 client (:mod:`drivers.remote_client`) beside python-can-remote's own, over one relay.
 
+``drillbench perf codec``: CPU per frame encoded and decoded by the bench's codec
+(:mod:`drivers.codec`, checks and CRC included) beside cantools' own ``Message.encode`` and
+``decode`` of the same physical values, the generic packer a cantools user would call.
+
 ``drillbench perf can-load``: frames and bits per second the bench puts on a classical
 CAN bus at 1 Mbit/s and 500 kbit/s for 100 Hz and 1 kHz control, against capacity, with
 worst-case stuffing and with the stuffing measured on real paper-a traffic.
@@ -17,6 +21,7 @@ worst-case stuffing and with the stuffing measured on real paper-a traffic.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -255,6 +260,60 @@ def client_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
         }
         for name, (send, recv) in best.items()
     ]
+
+
+# --------------------------------------------------------------------------- codec
+#: Physical values of the frames of a step (the hot path of every node).
+_STEP_FRAMES = {
+    "PLANT_MEAS": {"omega_td": 1.234, "tau_td": 12345.6, "tau_motor": -1000.0, "seq": 3,
+                   "running": 1, "watchdog_tripped": 0, "clamped": 0, "cmd_fault": 0},
+    "PLANT_TRUTH": {"omega_dh": 2.5, "disturbance": -310.4, "stuck_fraction": 0.25, "seq": 3},
+    "TORQUE_CMD": {"torque": 7123.4, "seq_echo": 19, "mode": 1, "alive": 5},
+}  # fmt: skip
+
+
+def _cpu_us(call: Any, n: int) -> float:
+    t0 = time.thread_time()
+    for _ in range(n):
+        call()
+    return 1e6 * (time.thread_time() - t0) / n
+
+
+def codec_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The codec beside cantools' generic ``encode``/``decode``, per frame of a step.
+
+    CPU of this thread per call, the two in turn, ``rounds`` times, the lowest counting.
+    cantools gets the CRC's value as one more signal (it does not compute it).
+    """
+    quick = getattr(args, "quick", False)
+    n, rounds = (2000, 3) if quick else (20000, 5)
+    codec = Codec()
+    rows = []
+    for name, values in _STEP_FRAMES.items():
+        spec = codec.spec(name)
+        msg = codec.database.get_message_by_name(name)
+        step = values[spec.step_signal] + 3 * spec.step_modulo if spec.step_signal else None
+        data = codec.encode(name, values, step=step)
+        peer_values = dict(values, crc=data[-1]) if spec.protected else values
+        calls = {
+            "encode": (
+                functools.partial(codec.encode, name, values, step=step),
+                functools.partial(msg.encode, peer_values, strict=True),
+            ),
+            "decode": (
+                functools.partial(codec.decode, spec.frame_id, data),
+                functools.partial(msg.decode, data, decode_choices=False),
+            ),
+        }
+        for what, (ours, peer) in calls.items():
+            best = [math.inf, math.inf]
+            for i in range(rounds):
+                order = (0, 1) if i % 2 == 0 else (1, 0)
+                for j in order:
+                    best[j] = min(best[j], _cpu_us((ours, peer)[j], n))
+            rows.append({"frame": name, "call": what, "codec_us": best[0],
+                         "cantools_us": best[1], "vs_peer": best[1] / best[0]})  # fmt: skip
+    return rows
 
 
 # --------------------------------------------------------------------------- bus load

@@ -176,8 +176,12 @@ def test_missing_or_unknown_signals_are_programming_errors():
         CODEC.encode(
             "TORQUE_CMD", {"torque": 0.0, "seq_echo": 0, "mode": 1, "alive": 0, "speed": 1}
         )
+    with pytest.raises(SignalSetError, match="missing alive; unknown speed"):
+        CODEC.encode("TORQUE_CMD", {"torque": 0.0, "seq_echo": 0, "mode": 1, "speed": 1})
     with pytest.raises(SignalSetError, match="no frame 'NOPE'"):
         CODEC.frame_id("NOPE")
+    with pytest.raises(SignalSetError, match="no frame 'NOPE'"):
+        CODEC.encode("NOPE", {})
 
 
 def _with_crc(frame_id, data):
