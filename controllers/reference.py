@@ -169,6 +169,24 @@ class ReferenceSchedule:
             total += delta * mollifier_derivative(u, order) / ramp_s**order
         return total
 
+    def flat_on(self, a_s: float, b_s: float) -> bool:
+        """Whether the reference is flat on ``[a_s, b_s]``: :meth:`value` gives one number
+        there and every :meth:`derivative` exactly 0.0 (no change under way, none starting).
+
+        Lets a caller that needs many shifted values skip them where nothing moves
+        (:class:`~controllers.transfer.ShiftedSum`).
+        """
+        for at_s, ramp_s, _ in self._plan:
+            if b_s <= at_s:
+                return True  # this change and every later one are still ahead
+            # over for every point, by the tests value() and derivative() make
+            over = (
+                a_s > at_s if ramp_s == 0 else a_s >= at_s + ramp_s and (a_s - at_s) / ramp_s >= 1.0
+            )
+            if not over:
+                return False
+        return True
+
     def values(self, t_s: np.ndarray) -> np.ndarray:
         """Vectorised :meth:`value` for an array of times, rad/s.
 

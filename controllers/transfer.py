@@ -250,6 +250,7 @@ class ShiftedSum:
                     self.matrix[row, index[(shift, k)]] += c
         self.matrix.setflags(write=False)
         self._rows = [list(r) for r in self.matrix]
+        self._span = (min(s for s, _ in keys), max(s for s, _ in keys)) if keys else (0.0, 0.0)
 
     @property
     def max_advance_s(self) -> float:
@@ -258,7 +259,13 @@ class ShiftedSum:
 
     def __call__(self, reference: ReferenceSchedule, t_s: float) -> list[float]:
         """The outputs at time ``t_s`` for the planned reference."""
-        values = [reference.derivative(t_s + shift, k) for shift, k in self.keys]
+        lo, hi = self._span
+        if reference.flat_on(t_s + lo, t_s + hi):
+            # what the derivatives give where nothing moves, without asking each one
+            level = reference.value(t_s + lo)
+            values = [level if k == 0 else 0.0 for _, k in self.keys]
+        else:
+            values = [reference.derivative(t_s + shift, k) for shift, k in self.keys]
         return [sum(c * v for c, v in zip(row, values, strict=True)) for row in self._rows]
 
 
