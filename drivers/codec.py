@@ -35,7 +35,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from bench.errors import ConfigError
 from drivers.crc import RUN_ID_MAX, crc8_register, data_id, step_crc
@@ -272,7 +272,7 @@ class Codec:
             data[-1] = self._crc(name, data, full)
         return bytes(data)
 
-    def _signal_set_error(self, name: str, values: Mapping[str, Any]) -> None:
+    def _signal_set_error(self, name: str, values: Mapping[str, Any]) -> NoReturn:
         expected = {n for n, *_ in self._plans[self._frame(name).name]}
         given = set(values)
         missing = sorted(expected - given)
