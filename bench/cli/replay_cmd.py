@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from bench.cli.args import positive
 from bench.cli.console import ProgressBar
 from bench.errors import ConfigError
 from bench.units import NS_PER_S
@@ -113,6 +114,7 @@ def _frames(args: argparse.Namespace, log: RunLog | None) -> int:
 
     if args.overrides or args.expect_identical or args.csv or args.json:
         raise ConfigError("--set, --expect-identical, --csv and --json go with --controller")
+    positive(args.speed, "--speed")  # before the span is divided by it
     only = [s for s in (args.only or "").split(",") if s.strip()]
     frames = recorded_frames(log, only) if log is not None else can_log_frames(args.log, only)
     if not len(frames):

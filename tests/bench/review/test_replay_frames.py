@@ -136,6 +136,11 @@ def test_cli_refuses_a_log_without_frames_and_bad_combinations(logs, capsys):
     assert "no CAN frames in the log" in err and len(err.strip().splitlines()) == 1
     assert main(["replay", str(logs["bus"]), "--bus", "virtual:x", "--expect-identical"]) == 2
     assert main(["replay", str(logs["bus"]), "--controller", "--loop"]) == 2
+    capsys.readouterr()
+    for speed in ("0", "-2", "nan"):  # one line, no warning before it
+        assert main(["replay", str(logs["bus"]), "--bus", "virtual:x", "--speed", speed]) == 2
+        err = capsys.readouterr().err
+        assert err.strip() == f"drillbench replay: error: --speed must be > 0, got {float(speed)}"
     with pytest.raises(SystemExit) as exited:  # neither --bus nor --controller: usage
         main(["replay", str(logs["bus"])])
     assert exited.value.code == 2
