@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -138,7 +139,9 @@ def test_cli_refuses_a_log_without_frames_and_bad_combinations(logs, capsys):
     assert main(["replay", str(logs["bus"]), "--controller", "--loop"]) == 2
     capsys.readouterr()
     for speed in ("0", "-2", "nan"):  # one line, no warning before it
-        assert main(["replay", str(logs["bus"]), "--bus", "virtual:x", "--speed", speed]) == 2
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert main(["replay", str(logs["bus"]), "--bus", "virtual:x", "--speed", speed]) == 2
         err = capsys.readouterr().err
         assert err.strip() == f"drillbench replay: error: --speed must be > 0, got {float(speed)}"
     with pytest.raises(SystemExit) as exited:  # neither --bus nor --controller: usage
