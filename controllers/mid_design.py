@@ -45,13 +45,18 @@ sits to its right, damped further in practice by the derivative filter.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+import sys
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from bench.errors import ConfigError
+from controllers.design_cache import remembered
 from controllers.mid_neutral import check_budget, neutral_abscissa, neutral_alpha2
 from controllers.transfer import QuasiPolynomial, StringTransfer
 from plant_emulator.params import StringParams
@@ -250,12 +255,27 @@ def design_mid(string: StringParams, method: str = "auto") -> MIDGains:
     return outcome
 
 
+#: The code a design comes from (the disk cache's key: controllers/design_cache.py).
+_SOURCES = tuple(
+    Path(m.__file__)
+    for m in (sys.modules[__name__], sys.modules["controllers.mid_neutral"],
+              sys.modules["controllers.transfer"], sys.modules["plant_emulator.params"])
+)  # fmt: skip
+
+
 @functools.lru_cache(maxsize=64)
 def _design_memo(string: StringParams, method: str) -> MIDGains | ConfigError:
-    try:
-        return _design(string, method)
-    except ConfigError as err:
-        return err
+    def compute() -> dict[str, Any]:
+        try:
+            return {k: float(v) for k, v in dataclasses.asdict(_design(string, method)).items()}
+        except ConfigError as err:
+            return {"refused": str(err)}
+
+    # the same dict whether computed or read back: the same floats either way
+    outcome = remembered("mid", repr((string, method)), _SOURCES, compute)
+    if "refused" in outcome:
+        return ConfigError(outcome["refused"])
+    return MIDGains(**outcome)
 
 
 def _design(string: StringParams, method: str = "auto") -> MIDGains:
