@@ -386,6 +386,8 @@ class RerunSink:
                 log.close()
         try:
             _wait_listening(proc, grpc_port, timeout_s=15.0)
+            if mode == "serve":  # the address said next must answer when it is opened
+                _wait_listening(proc, web_port, timeout_s=15.0)
         except RerunError:
             _stop(proc)
             raise
