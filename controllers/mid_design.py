@@ -48,14 +48,15 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+import plant_emulator.params
 from bench.errors import ConfigError
+from controllers import mid_neutral, transfer
 from controllers.design_cache import remembered
 from controllers.mid_neutral import check_budget, neutral_abscissa, neutral_alpha2
 from controllers.transfer import QuasiPolynomial, StringTransfer
@@ -256,11 +257,12 @@ def design_mid(string: StringParams, method: str = "auto") -> MIDGains:
 
 
 #: The code a design comes from (the disk cache's key: controllers/design_cache.py).
-_SOURCES = tuple(
-    Path(m.__file__)
-    for m in (sys.modules[__name__], sys.modules["controllers.mid_neutral"],
-              sys.modules["controllers.transfer"], sys.modules["plant_emulator.params"])
-)  # fmt: skip
+_SOURCES = (
+    Path(__file__),
+    Path(mid_neutral.__file__),
+    Path(transfer.__file__),
+    Path(plant_emulator.params.__file__),
+)
 
 
 @functools.lru_cache(maxsize=64)

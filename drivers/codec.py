@@ -163,6 +163,10 @@ class Codec:
             n: crc8_register(data_id(f.frame_id, run_id)) for n, f in self.frames.items()
         }
         self._plans = {n: _plan(f) for n, f in self.frames.items()}
+        # frames with a Motorola signal: only they need the bytes read big-endian too
+        self._motorola = {
+            n: any(g.big_endian for g in f.signals.values()) for n, f in self.frames.items()
+        }
 
     # ------------------------------------------------------------------ lookup
     def frame_id(self, name: str) -> int:
@@ -409,7 +413,7 @@ class Codec:
                 )
         data = bytes(data)
         word = int.from_bytes(data, "little")
-        big = int.from_bytes(data, "big")
+        big = int.from_bytes(data, "big") if self._motorola[name] else 0
         values: dict[str, Any] = {}
         for sig_name, sig, kind, mask, shift, big_endian, sign in plan:
             r = ((big if big_endian else word) >> shift) & mask
