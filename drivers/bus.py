@@ -6,6 +6,9 @@
 ``remote``                     python-can-remote: the bench starts a server on
                                127.0.0.1 and a free port (see :class:`BusSession`)
 ``remote:127.0.0.1:PORT``      connect to a running python-can-remote server
+``udp``                        datagrams between the members on 127.0.0.1, no relay: the
+                               bench makes the member folder (:mod:`drivers.udp_bus`)
+``udp:FOLDER``                 join the ``udp`` bus of that member folder
 ``NAME:CHANNEL,key=value,…``   any other python-can interface, keywords passed through
                                (``pcan:PCAN_USBBUS1,bitrate=500000``; untested)
 ``auto``                       python-can's own configuration (``CAN_INTERFACE``,
@@ -29,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import BusError, ConfigError, UnknownNameError
+from drivers.receive_buffer import large_receive_buffer
 
 logger = logging.getLogger(__name__)
 
@@ -96,6 +100,8 @@ class BusSpec:
             if not sep or not key.strip():
                 raise ConfigError(f"bus {text!r}: option {part!r} is not key=value")
             options.append((key.strip(), _parse_value(value.strip())))
+        if name == "udp" and options:
+            raise ConfigError(f"bus {text!r}: 'udp' takes a member folder and no options")
         if name == "socketcan" and channel is None:
             channel = "vcan0"
         if name == "virtual" and channel is None:
@@ -113,7 +119,7 @@ class BusSpec:
         return self.interface != "virtual"
 
     def __str__(self) -> str:
-        if self.interface == "auto" or (self.interface == "remote" and self.channel is None):
+        if self.interface in ("auto", "remote", "udp") and self.channel is None:
             return self.interface
         if self.interface == "remote":
             return f"remote:{self.channel}"
@@ -159,6 +165,7 @@ OPENERS: dict[str, str] = {
     "socketcan": "drivers.bus:_open_socketcan",
     "virtual": "drivers.bus:_open_virtual",
     "remote": "drivers.bus:_open_remote",
+    "udp": "drivers.bus:_open_udp",
 }
 
 
@@ -195,6 +202,11 @@ def open_bus(spec: str | BusSpec) -> Any:
         raise BusError(
             "bus 'remote' needs a server address: a run starts one (BusSession) and hands "
             "its nodes 'remote:127.0.0.1:PORT'"
+        )
+    if spec.interface == "udp" and spec.channel is None:
+        raise BusError(
+            "bus 'udp' needs its member folder: a run makes one (BusSession) and hands "
+            "its nodes 'udp:FOLDER'"
         )
     return _opener(spec.interface)(spec)
 
@@ -267,27 +279,6 @@ def _can_bus(spec: BusSpec, **extra: Any) -> Any:
     return can.Bus(interface=spec.interface, channel=spec.channel, **kwargs)
 
 
-#: Receive buffer a SocketCAN member asks for, bytes: a member that falls behind (an
-#: orchestrator recording under emulation) loses frames once its socket's queue is full,
-#: and vcan has no flow control.  About 19 000 frames at the kernel's ~220 B per frame.
-RCVBUF_BYTES = 4 << 20
-#: Linux's SO_RCVBUFFORCE (asm-generic/socket.h; Python does not name it): beyond
-#: net.core.rmem_max, with CAP_NET_ADMIN.
-_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
-
-
-def large_receive_buffer(sock: socket.socket, size: int = RCVBUF_BYTES) -> int:
-    """Ask for a receive buffer of ``size`` bytes on ``sock`` (``SO_RCVBUFFORCE`` where
-    permitted, else ``SO_RCVBUF``, which the kernel caps at ``net.core.rmem_max``); returns
-    what the kernel gave (it reports twice the size asked, its bookkeeping included)."""
-    try:
-        sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, size)
-    except OSError:  # not root (EPERM), or no such option
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
-    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-
-
 def _open_socketcan(spec: BusSpec) -> Any:
     if str(spec.kwargs.get("receive_own_messages", "")).lower() in ("1", "true", "yes"):
         raise ConfigError(
@@ -329,6 +320,12 @@ def _open_remote(spec: BusSpec) -> Any:
             f"cannot connect to the python-can-remote server at {spec.channel}: {err}. "
             f"Is the run that owns it still up? Use --bus remote to start one."
         ) from err
+
+
+def _open_udp(spec: BusSpec) -> Any:
+    from drivers.udp_bus import UdpBus
+
+    return UdpBus(spec.channel)
 
 
 def _open_passthrough(spec: BusSpec) -> Any:
@@ -428,7 +425,8 @@ def choose_auto(candidates: tuple[str, ...] = AUTO_CANDIDATES) -> AutoChoice:
 
 # --------------------------------------------------------------------------- session
 class BusSession:
-    """The bus of one run: resolves ``auto`` and owns the remote server it starts.
+    """The bus of one run: resolves ``auto``, owns the remote server or the ``udp`` member
+    folder it makes.
 
     Parameters
     ----------
@@ -470,6 +468,12 @@ class BusSession:
             else:
                 raise UnknownNameError("remote server mode", server, ("process", "thread"))
             parsed = BusSpec("remote", self._server.url, parsed.options)
+        self._folder: str | None = None
+        if parsed.interface == "udp" and parsed.channel is None:
+            import tempfile
+
+            self._folder = tempfile.mkdtemp(prefix="drillbench-udp-")
+            parsed = BusSpec("udp", self._folder)
         self.spec = parsed
 
     @property
@@ -502,6 +506,11 @@ class BusSession:
             self._server.close()
             self._last_stats = self._server.stats() or self._last_stats
             self._server = None
+        if self._folder is not None:
+            import shutil
+
+            shutil.rmtree(self._folder, ignore_errors=True)
+            self._folder = None
 
     def __enter__(self) -> BusSession:
         return self

@@ -170,6 +170,11 @@ class ControllerRole(Role):
             # one (alive counter +1..+3): a stray frame that happens to pass the CRC
             # does not stop the controller.
             follows = last is not None and 1 <= (alive - last) % SEQ_MODULO <= 3
+            # A controller that joined after the plant's last heartbeat before a run shorter
+            # than a heartbeat period has no previous one: the end counts when it names the
+            # step after the last one answered (a stray frame does not know it).
+            if last is None and self.k is not None:
+                follows = frame.values["step"] == (self.k + 1) & 0xFFFFFF
             if state in (NodeState.STOPPED, NodeState.FAULT) and follows:
                 logger.info("controller: plant %s, stopping", NodeState(state).name)
                 self.done = True

@@ -66,7 +66,7 @@ IN_PROCESS_BUS = "virtual"
 NO_BUS = "none"
 
 
-HIL_BUSES = ("remote",)
+HIL_BUSES = ("remote", "udp")
 
 
 #: Outcome statuses (``disturbed``: a HIL case that saw frames of someone else on its bus,
@@ -201,8 +201,9 @@ def check_bus(bus: str, clock: str) -> None:
         return
     raise ConfigError(
         f"bus {bus!r}: a campaign case runs on 'virtual' (in-process, the default), 'none' "
-        f"(no bus), 'remote' (HIL: node processes, a relay per case) or 'socketcan:IFACE' "
-        f"(HIL on a shared interface, one node offset per worker)"
+        f"(no bus), 'remote' (HIL: node processes, a relay per case), 'udp' (HIL without a "
+        f"relay, a bus per case) or 'socketcan:IFACE' (HIL on a shared interface, one node "
+        f"offset per worker)"
     )
 
 

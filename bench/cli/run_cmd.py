@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SPEC",
         help="auto (python-can's configuration: CAN_INTERFACE, ~/.canrc; else vcan0/can0 "
         "when up; else remote), socketcan:vcan0, remote, "
-        "remote:127.0.0.1:PORT, virtual:NAME (one process only: not for run), "
+        "remote:127.0.0.1:PORT, udp (no relay: the members exchange datagrams on 127.0.0.1), "
+        "udp:FOLDER (join one), virtual:NAME (one process only: not for run), "
         "NAME:CHANNEL,key=value (other python-can interfaces) (default: auto)",
     )
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")

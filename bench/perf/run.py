@@ -11,8 +11,10 @@ relay), three processes on the bus (plant, controller, orchestrator) plus the re
   process spent (the recorder runs next to the lockstep ping-pong, so its CPU shows here
   more than in the wall time while a core is free); ``cpu_us_per_step`` what every process
   of the run spent (orchestrator, nodes, relay: the load-free part of the figure);
+* recording off and MCAP over the ``udp`` bus (:mod:`drivers.udp_bus`: the members
+  exchange datagrams on 127.0.0.1, no relay between them), interleaved with the above;
 * recording off and MCAP over python-can-remote's own server, the peer: ``vs_peer`` is the
-  relay's real-time factor over the server's in the same case;
+  relay's (and the ``udp`` bus's) real-time factor over the server's in the same case;
 * a realtime run at 100 Hz with MCAP: the plant's wake-up lateness (jitter)
   percentiles and overruns.
 
@@ -34,6 +36,8 @@ from bench.session.options import RunOptions
 from bench.session.orchestrator import run_scenario
 
 CASES = ("off", "MCAP", "MCAP + Rerun save")
+#: The cases also run over the ``udp`` bus.
+UDP_CASES = ("off", "MCAP")
 
 
 def _lockstep(case: str, sim_s: float, folder: Path, bus: str) -> dict[str, Any]:
@@ -105,16 +109,18 @@ def run(args: argparse.Namespace) -> list[dict]:
     quick = getattr(args, "quick", False)
     sim_s = 20.0 if quick else 100.0
     repeats = 1 if quick else 3
-    best: dict[str, dict[str, Any]] = {}
+    best: dict[tuple[str, str], dict[str, Any]] = {}
     rows: list[dict] = []
+    runs = [("remote", case) for case in CASES] + [("udp", case) for case in UDP_CASES]
     with tempfile.TemporaryDirectory(prefix="drillbench-perf-run-") as tmp:
         root = Path(tmp)
         _lockstep("MCAP", 2.0, root / "warmup", "remote")
         for i in range(repeats):
-            for case in CASES:
-                got = _lockstep(case, sim_s, root / f"{i}-{len(best)}-{case[:4]}", "remote")
-                if case not in best or got["wall_s"] < best[case]["wall_s"]:
-                    best[case] = got
+            for key in runs:
+                bus, case = key
+                got = _lockstep(case, sim_s, root / f"{i}-{bus}-{case[:4]}", bus)
+                if key not in best or got["wall_s"] < best[key]["wall_s"]:
+                    best[key] = got
         legacy: dict[str, dict[str, Any]] = {}
         with RemoteServerProcess(impl="can-remote") as server:
             for case in ("off", "MCAP"):
@@ -123,12 +129,12 @@ def run(args: argparse.Namespace) -> list[dict]:
         rt_s = 5.0 if quick else 20.0
         realtime = _realtime(rt_s, root / "realtime")
     nan = float("nan")
-    base = best["off"]["wall_s"]
-    for case in CASES:
-        b = best[case]
+    labels = {"remote": "remote (relay)", "udp": "udp (no relay)"}
+    for bus, case in runs:
+        b = best[bus, case]
         name = f"lockstep, recording {case}" if case == "off" else f"lockstep, {case}"
-        overhead = 100.0 * (b["wall_s"] / base - 1.0)
-        row = _lockstep_row(name, "remote (relay)", sim_s, b, overhead)
+        overhead = 100.0 * (b["wall_s"] / best[bus, "off"]["wall_s"] - 1.0)
+        row = _lockstep_row(name, labels[bus], sim_s, b, overhead)
         if case in legacy:
             row["vs_peer"] = b["realtime_factor"] / legacy[case]["realtime_factor"]
         rows.append(row)

@@ -13,16 +13,15 @@ import pytest
 from bench.errors import BusError, ConfigError, UnknownNameError
 from drivers import bus as bus_mod
 from drivers.bus import (
-    RCVBUF_BYTES,
     VCAN_SETUP,
     BusSession,
     BusSpec,
     choose_auto,
-    large_receive_buffer,
     open_bus,
     socketcan_status,
 )
 from drivers.loopback import check_loopback
+from drivers.receive_buffer import RCVBUF_BYTES, large_receive_buffer
 from drivers.remote_server import RemoteServerProcess, RemoteServerThread
 from tests.proctable import listening_sockets
 

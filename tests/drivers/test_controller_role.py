@@ -62,8 +62,8 @@ def _measurement(step, codec=CODEC, **values):
     return CODEC.decode(CODEC.frame_id("PLANT_MEAS"), data)
 
 
-def _plant_heartbeat(step, alive=0):
-    values = {"state": int(NodeState.RUNNING), "alive": alive, "clock": 1, "faults": 0,
+def _plant_heartbeat(step, alive=0, state=NodeState.RUNNING):
+    values = {"state": int(state), "alive": alive, "clock": 1, "faults": 0,
               "step": step}  # fmt: skip
     return CODEC.decode(CODEC.frame_id("HEARTBEAT_PLANT"), CODEC.encode("HEARTBEAT_PLANT", values))
 
@@ -291,5 +291,26 @@ def test_realtime_controller_keeps_track_of_a_plant_under_load(seed):
                 assert role.k == step, (step, role.k, port.faults.as_dict())
         assert len(answered) == meas and answered == sorted(set(answered))
         assert port.faults.as_dict() == {}
+    finally:
+        bus.shutdown()
+
+
+@pytest.mark.parametrize(("step", "stops"), [(150, True), (151, False), (149, False)])
+def test_a_plants_end_is_its_first_heartbeat_seen_when_it_names_the_next_step(step, stops):
+    """A controller that joined the bus after the plant's heartbeat before START, in a run
+    shorter than a heartbeat period, sees the plant's STOPPED heartbeat first: it stops
+    when that heartbeat names the step after the last one it answered, not otherwise."""
+    bus = can.Bus(interface="virtual", channel=f"end-{uuid.uuid4().hex[:8]}")
+    try:
+        port = Port(bus, CODEC, node="controller")
+        role = ControllerRole(
+            port, LAWS["ramp"], ControllerConfig(period_s=PERIOD, clock="lockstep")
+        )
+        role.k = 149
+        role.handle(_plant_heartbeat(step, alive=1, state=NodeState.STOPPED), 0)
+        assert role.done is stops
+        if not stops:  # a heartbeat that follows it still counts
+            role.handle(_plant_heartbeat(150, alive=2, state=NodeState.STOPPED), 0)
+            assert role.done
     finally:
         bus.shutdown()

@@ -1,6 +1,7 @@
 """End to end between two processes: plant and controller nodes on one bus.
 
-Over python-can-remote (the bench starts the loopback server) and, marked ``vcan``,
+Over python-can-remote (the bench starts the loopback server), over the ``udp`` bus (no
+relay) and, marked ``vcan``,
 over a real SocketCAN vcan0.  The fake nodes (``fake_nodes.py``) make every torque
 name the step that produced it, so the plant's records show the latency, the drops and
 the quantisation the link applied.
@@ -21,7 +22,7 @@ from tests.drivers.fake_nodes import (
     fake_omega,
 )
 
-BUSES = ["remote", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)]
+BUSES = ["remote", "udp", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)]
 PERIOD = 0.01
 RESULT_TIMEOUT_S = 120.0
 
@@ -39,6 +40,7 @@ class Pace:
 
 PACE = {
     "remote": Pace(period_s=0.01, steps=300, latency_s=0.05, watchdog_s=0.1),
+    "udp": Pace(period_s=0.01, steps=300, latency_s=0.05, watchdog_s=0.1),
     "socketcan:vcan0": Pace(period_s=0.1, steps=60, latency_s=0.3, watchdog_s=0.5),
 }
 

@@ -240,24 +240,26 @@ def test_the_result_does_not_depend_on_the_workers_or_the_transport(tmp_path):
     one, two = by_controller(tmp_path / "one"), by_controller(tmp_path / "two")
     for name in ("stiff_pi", "ztorque"):
         assert comparable(one[name]["metrics"]) == comparable(two[name]["metrics"])
-    # the HIL path: node processes and a loopback relay of the case's own
-    hil = write_campaign(
-        tmp_path,
-        name="hil",
-        matrix={"scenario": ["paper-a"], "controller": ["ztorque"]},
-        defaults={
-            "duration_s": 3,
-            "bus": "remote",
-            "profile_hz": 1,
-            "set": {"reference": EARLY_REFERENCE},
-        },
-    )
-    assert main(["campaign", str(hil), "--out", str(tmp_path / "hil")]) == 0
-    remote = by_controller(tmp_path / "hil")["ztorque"]
-    assert remote["bus"] == "remote"
-    assert comparable(one["ztorque"]["metrics"]) == comparable(remote["metrics"])
-    bus = open_log(tmp_path / "hil" / remote["log"]).bus
-    assert bus.startswith("remote:") and "127.0.0.1" in bus
+    # the HIL paths: node processes and a loopback relay of the case's own, or a udp bus
+    for kind in ("remote", "udp"):
+        hil = write_campaign(
+            tmp_path,
+            name=f"hil-{kind}",
+            matrix={"scenario": ["paper-a"], "controller": ["ztorque"]},
+            defaults={
+                "duration_s": 3,
+                "bus": kind,
+                "profile_hz": 1,
+                "set": {"reference": EARLY_REFERENCE},
+            },
+        )
+        assert main(["campaign", str(hil), "--out", str(tmp_path / kind)]) == 0
+        case = by_controller(tmp_path / kind)["ztorque"]
+        assert case["bus"] == kind
+        assert comparable(one["ztorque"]["metrics"]) == comparable(case["metrics"])
+        bus = open_log(tmp_path / kind / case["log"]).bus
+        assert bus.startswith(f"{kind}:")
+        assert "127.0.0.1" in bus if kind == "remote" else "drillbench-udp-" in bus
 
 
 def test_on_a_shared_bus_each_worker_slot_has_its_own_node_offset(tmp_path, monkeypatch):

@@ -1,9 +1,10 @@
 """A lockstep run over the bus is the bus-free closed loop with the wire's rounding.
 
 Each controller on paper-a over ``remote`` (plant, controller and orchestrator in three
-processes, the relay in a fourth) against ``simulate(..., wire=True)``: the same rows to
-float precision, also with drive dynamics (they are the plant's).  With 50 ms of command
-latency every applied torque is the command of exactly five steps earlier.
+processes, the relay in a fourth; the command-line case also over ``udp``, no relay)
+against ``simulate(..., wire=True)``: the same rows to float precision, also with drive
+dynamics (they are the plant's).  With 50 ms of command latency every applied torque is
+the command of exactly five steps earlier.
 """
 
 from __future__ import annotations
@@ -64,16 +65,18 @@ def test_a_lockstep_run_with_drive_dynamics_gives_the_simulate_rows():
     assert lag.max() > 1.0  # the drive lags the command while the law drives
 
 
-def test_50_ms_latency_delays_every_command_by_exactly_five_steps(tmp_path):
+@pytest.mark.parametrize("bus", ["remote", "udp"])
+def test_50_ms_latency_delays_every_command_by_exactly_five_steps(tmp_path, bus):
     out, csv = tmp_path / "log", tmp_path / "run.csv"
     code = main(
-        ["run", "paper-a", "--bus", "remote", "--duration", "25", "--latency-ms", "50",
+        ["run", "paper-a", "--bus", bus, "--duration", "25", "--latency-ms", "50",
          "--out", str(out), "--csv", str(csv), "--quiet"]
     )  # fmt: skip
     assert code == 0
     rows = np.genfromtxt(csv, delimiter=",", names=True)
     applied = rows["tau_motor_nm"]
     log = read_log(out / "run.mcap")
+    assert log["metadata"]["drillbench.run"]["bus"].partition(":")[0] == bus
     # The commands as they went on the bus, by step (seq_echo is the step: 2500 < 2**16).
     # A busy machine makes the lockstep plant ask a step again, and the controller resends
     # that step's command: the same torque, once more on the bus.
