@@ -1,7 +1,8 @@
 """``drillbench perf realtime``: the HIL loop on the realtime clock at 1 kHz and at 100 Hz.
 
-``paper-c`` over the ``remote`` bus (the bench's loopback relay), plant, controller and
-orchestrator as in ``drillbench run --clock realtime``; a minute each (``--quick``: 5 s).
+``paper-c`` over the ``remote`` bus (the bench's loopback relay) and, at 1 kHz with
+recording off, over the ``udp`` bus (no relay); plant, controller and orchestrator as in
+``drillbench run --clock realtime``; a minute each (``--quick``: 5 s).
 Per case, from the plant's schedule (:class:`drivers.clocks.Schedule`):
 
 * ``lateness_p50_us`` / ``p99`` / ``max``: how late the plant woke up for its deadlines;
@@ -33,20 +34,21 @@ from bench.errors import BenchError
 from bench.session.options import RunOptions
 from bench.session.orchestrator import run_scenario
 
-#: (case, control period in ms, recording).
+#: (case, control period in ms, recording, bus).
 CASES = (
-    ("1 kHz, recording off", 1.0, False),
-    ("1 kHz, MCAP", 1.0, True),
-    ("100 Hz, MCAP", 10.0, True),
+    ("1 kHz, recording off", 1.0, False, "remote"),
+    ("1 kHz, MCAP", 1.0, True, "remote"),
+    ("100 Hz, MCAP", 10.0, True, "remote"),
+    ("1 kHz, recording off, udp", 1.0, False, "udp"),
 )
 
 
-def realtime_row(case: str, period_ms: float, record: bool, sim_s: float, folder: Path) -> dict:
+def realtime_row(
+    case: str, period_ms: float, record: bool, sim_s: float, folder: Path, bus: str = "remote"
+) -> dict:
     """One realtime run of ``paper-c`` at ``period_ms`` for ``sim_s`` s, as a table row."""
     scenario = load_scenario("paper-c", [("control_period_s", period_ms / 1e3)])
-    options = RunOptions(
-        bus="remote", clock="realtime", duration_s=sim_s, out_dir=folder, record=record
-    )
+    options = RunOptions(bus=bus, clock="realtime", duration_s=sim_s, out_dir=folder, record=record)
     try:
         outcome = run_scenario(scenario, options)
     except BenchError as err:  # a run that fails is a figure of this benchmark too
@@ -87,6 +89,6 @@ def run(args: argparse.Namespace) -> list[dict]:
     sim_s = 5.0 if getattr(args, "quick", False) else 60.0
     with tempfile.TemporaryDirectory(prefix="drillbench-perf-realtime-") as tmp:
         return [
-            realtime_row(case, period_ms, record, sim_s, Path(tmp) / f"case-{i}")
-            for i, (case, period_ms, record) in enumerate(CASES)
+            realtime_row(case, period_ms, record, sim_s, Path(tmp) / f"case-{i}", bus)
+            for i, (case, period_ms, record, bus) in enumerate(CASES)
         ]

@@ -20,7 +20,7 @@ def test_perf_realtime_reports_every_case_through_the_command_line(tmp_path, cap
         if row not in finished:  # a node gave up: the row says why, and has no figures
             # no figure: NaN in the table, null in the JSON (which has no NaN)
             assert row["ticks"] == 0 and row["lateness_p99_us"] is None, row
-    for row, (_, period_ms, _) in zip(rows, CASES, strict=True):
+    for row, (_, period_ms, _, _) in zip(rows, CASES, strict=True):
         if row not in finished:
             continue
         expected = row["sim_s"] * 1000.0 / period_ms  # deadlines in the run
