@@ -85,6 +85,7 @@ def check_bus(options: Mapping[str, Any]) -> Check:
     if configured is None and not any(s.usable for s in choice.candidates):
         lines.append("  to create vcan0 (root, and a kernel with CAN support):")
         lines += [f"    {cmd}" for cmd in VCAN_SETUP]
+        lines.append("  or --bus udp: no relay, SocketCAN's two hops a lockstep step (one machine)")
     data: dict[str, Any] = {
         "auto": str(choice.spec),
         "reason": choice.reason,

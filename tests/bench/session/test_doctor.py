@@ -20,6 +20,7 @@ def test_doctor_reports_the_auto_bus_the_fix_and_versions(capsys):
     if choice.spec.interface == "remote":
         for command in VCAN_SETUP:
             assert command in out
+        assert "or --bus udp: no relay" in out
     assert f"python-can {can.__version__}" in out
     assert f"cantools {cantools.__version__}" in out
     assert "python-can-remote 0." in out
@@ -30,6 +31,12 @@ def test_doctor_probes_the_bus_with_a_round_trip(capsys):
     data = json.loads(capsys.readouterr().out)
     assert data["bus"]["ok"] and data["bus"]["probe"]["round_trip_ms"] > 0
     assert data["bus"]["auto"] in ("remote", "socketcan:vcan0", "socketcan:can0")
+
+
+def test_doctor_probes_the_udp_bus(capsys):
+    assert main(["doctor", "bus", "--bus", "udp", "--json"]) == 0
+    probe = json.loads(capsys.readouterr().out)["bus"]["probe"]
+    assert probe["bus"].startswith("udp:") and probe["round_trip_ms"] > 0
 
 
 def test_doctor_flags_a_bus_that_does_not_open(capsys):
