@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--bus",
         metavar="BUS",
         help="put the recorded frames on this bus (socketcan:vcan0, remote:127.0.0.1:PORT, "
-        "remote: start a loopback server, …)",
+        "remote: start a loopback server, udp:FOLDER, udp: make a member folder, …)",
     )
     mode.add_argument(
         "--controller",
