@@ -201,9 +201,8 @@ def check_bus(bus: str, clock: str) -> None:
         return
     raise ConfigError(
         f"bus {bus!r}: a campaign case runs on 'virtual' (in-process, the default), 'none' "
-        f"(no bus), 'remote' (HIL: node processes, a relay per case), 'udp' (HIL without a "
-        f"relay, a bus per case) or 'socketcan:IFACE' (HIL on a shared interface, one node "
-        f"offset per worker)"
+        f"(no bus), 'remote' or 'udp' (HIL, a bus per case) or 'socketcan:IFACE' (HIL on a "
+        f"shared interface, one node offset per worker)"
     )
 
 
