@@ -55,8 +55,9 @@ _FD, _BRS, _ESI = 1, 2, 4
 _JOIN, _LEAVE = b"J", b"L"
 #: Largest datagram a member reads: a CAN FD frame is 6 + 64 bytes.
 _MAX_DATAGRAM = 128
-#: A folder's time stamp ticks coarsely (a jiffy): a listing within this of the stamp
-#: is repeated this much later, as a member that joined in the same tick leaves none, ns.
+#: A folder's time stamp ticks coarsely (a jiffy, 1-10 ms): a member that joins in the tick
+#: of a listing leaves the stamp as it was, so a listing made within this of the stamp is
+#: made again this much later, ns.
 _STAMP_TICK_NS = 20_000_000
 
 
