@@ -47,8 +47,13 @@ from drivers.loopback import LOOPBACK
 from drivers.receive_buffer import large_receive_buffer
 
 #: The id with python-can's flags in its top bits, the DLC, the FD flags; then the data.
-#: A frame's time is when it is received, as on SocketCAN.
+#: A frame's time is when the kernel queued it for this member, as on SocketCAN.
 _HEADER = struct.Struct("<IBB")
+#: Linux's SO_TIMESTAMPNS (asm-generic/socket.h; Python does not name it): each datagram's
+#: arrival time, seconds and nanoseconds of the wall clock.
+_SO_TIMESTAMPNS = 35
+_STAMP = struct.Struct("@qq")
+_ANCILLARY = socket.CMSG_SPACE(_STAMP.size)
 _EXTENDED, _REMOTE, _ERROR = 1 << 31, 1 << 30, 1 << 29
 _ID_MASK = (1 << 29) - 1
 _FD, _BRS, _ESI = 1, 2, 4
@@ -93,6 +98,7 @@ class UdpBus(can.BusABC):
         try:
             self._sock.bind((LOOPBACK, 0))
             self._sock.setblocking(False)
+            self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
             large_receive_buffer(self._sock)
             self.port = self._sock.getsockname()[1]
             self._file = folder / str(self.port)
@@ -175,7 +181,7 @@ class UdpBus(can.BusABC):
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             try:
-                data, peer = sock.recvfrom(_MAX_DATAGRAM)
+                data, ancillary, _, peer = sock.recvmsg(_MAX_DATAGRAM, _ANCILLARY)
             except BlockingIOError:
                 wait = None if deadline is None else deadline - time.monotonic()
                 if wait is not None and wait <= 0:
@@ -189,8 +195,13 @@ class UdpBus(can.BusABC):
             if len(data) < _HEADER.size:
                 continue  # not a member's frame: nothing on 127.0.0.1 sends us these
             can_id, dlc, flags = _HEADER.unpack_from(data)
+            stamp = time.time()
+            for level, kind, value in ancillary:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                    seconds, nanoseconds = _STAMP.unpack_from(value)
+                    stamp = seconds + nanoseconds * 1e-9
             msg = can.Message(
-                timestamp=time.time(),
+                timestamp=stamp,
                 arbitration_id=can_id & _ID_MASK,
                 is_extended_id=bool(can_id & _EXTENDED),
                 is_remote_frame=bool(can_id & _REMOTE),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 import can
 import pytest
@@ -145,6 +146,17 @@ class _Pair:
         self.a.shutdown()
         self.b.shutdown()
         self._dir.cleanup()
+
+
+def test_a_frames_time_is_its_arrival_not_its_read(three):
+    """As on SocketCAN: the kernel's time stamp when the datagram was queued, so a reader
+    that comes late still logs when each frame arrived."""
+    a, b, _ = three
+    before = time.time()
+    a.send(_frame(1))
+    after = time.time()
+    got = b.recv(WAIT_S)
+    assert before <= got.timestamp <= after
 
 
 def test_python_can_opens_it_by_its_entry_point(folder):
