@@ -13,8 +13,9 @@ relay), three processes on the bus (plant, controller, orchestrator) plus the re
   of the run spent (orchestrator, nodes, relay: the load-free part of the figure);
 * recording off and MCAP over the ``udp`` bus (:mod:`drivers.udp_bus`: the members
   exchange datagrams on 127.0.0.1, no relay between them), interleaved with the above;
-* recording off and MCAP over python-can-remote's own server, the peer: ``vs_peer`` is the
-  relay's (and the ``udp`` bus's) real-time factor over the server's in the same case;
+* recording off and MCAP over python-can-remote's own server, the peer, in the same rounds
+  (the fastest of as many): ``vs_peer`` is the relay's (and the ``udp`` bus's) real-time
+  factor over the server's in the same case;
 * a realtime run at 100 Hz with MCAP: the plant's wake-up lateness (jitter)
   percentiles and overruns.
 
@@ -108,24 +109,25 @@ def run(args: argparse.Namespace) -> list[dict]:
 
     quick = getattr(args, "quick", False)
     sim_s = 20.0 if quick else 100.0
-    repeats = 1 if quick else 3
+    repeats = 2 if quick else 3
     best: dict[tuple[str, str], dict[str, Any]] = {}
     rows: list[dict] = []
     runs = [("remote", case) for case in CASES] + [("udp", case) for case in UDP_CASES]
+    # python-can-remote's own server takes its turn in every round like the others, so
+    # each side's figure is the fastest of as many runs at the same moments.
+    peer_runs = [("can-remote", case) for case in ("off", "MCAP")]
     with tempfile.TemporaryDirectory(prefix="drillbench-perf-run-") as tmp:
         root = Path(tmp)
         _lockstep("MCAP", 2.0, root / "warmup", "remote")
-        for i in range(repeats):
-            for key in runs:
-                bus, case = key
-                got = _lockstep(case, sim_s, root / f"{i}-{bus}-{case[:4]}", bus)
-                if key not in best or got["wall_s"] < best[key]["wall_s"]:
-                    best[key] = got
-        legacy: dict[str, dict[str, Any]] = {}
         with RemoteServerProcess(impl="can-remote") as server:
-            for case in ("off", "MCAP"):
-                bus = f"remote:{server.url}"
-                legacy[case] = _lockstep(case, sim_s, root / f"can-remote-{case}", bus)
+            buses = {"remote": "remote", "udp": "udp", "can-remote": f"remote:{server.url}"}
+            for i in range(repeats):
+                for key in runs + peer_runs:
+                    kind, case = key
+                    got = _lockstep(case, sim_s, root / f"{i}-{kind}-{case[:4]}", buses[kind])
+                    if key not in best or got["wall_s"] < best[key]["wall_s"]:
+                        best[key] = got
+        legacy = {case: best[kind, case] for kind, case in peer_runs}
         rt_s = 5.0 if quick else 20.0
         realtime = _realtime(rt_s, root / "realtime")
     nan = float("nan")
