@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+from can.interfaces.socketcan.constants import SO_TIMESTAMPNS
 
 from bench.errors import BusError
 from drivers.loopback import LOOPBACK
@@ -49,9 +50,8 @@ from drivers.receive_buffer import large_receive_buffer
 #: The id with python-can's flags in its top bits, the DLC, the FD flags; then the data.
 #: A frame's time is when the kernel queued it for this member, as on SocketCAN.
 _HEADER = struct.Struct("<IBB")
-#: Linux's SO_TIMESTAMPNS (asm-generic/socket.h; Python does not name it): each datagram's
-#: arrival time, seconds and nanoseconds of the wall clock.
-_SO_TIMESTAMPNS = 35
+#: Each datagram's arrival time (python-can's SocketCAN constant: Python does not name
+#: it), seconds and nanoseconds of the wall clock.
 _STAMP = struct.Struct("@qq")
 _ANCILLARY = socket.CMSG_SPACE(_STAMP.size)
 _EXTENDED, _REMOTE, _ERROR = 1 << 31, 1 << 30, 1 << 29
@@ -98,18 +98,19 @@ class UdpBus(can.BusABC):
         try:
             self._sock.bind((LOOPBACK, 0))
             self._sock.setblocking(False)
-            self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
             large_receive_buffer(self._sock)
             self.port = self._sock.getsockname()[1]
             self._file = folder / str(self.port)
             self._file.write_text(f"{os.getpid()}\n")
+            stamp_ns = os.stat(folder).st_mtime_ns
         except OSError as err:
             self._sock.close()
             raise BusError(f"udp:{channel}: cannot join: {err}") from err
         self._peers: tuple[tuple[str, int], ...] = ()
         self._stamp_ns = -1
         self._rescan_at = 0.0
-        self._rescan()
+        self._rescan(stamp_ns)
         for peer in self._peers:
             self._control(_JOIN, peer)
         self.channel_info = f"udp:{folder} (127.0.0.1:{self.port})"
@@ -129,12 +130,13 @@ class UdpBus(can.BusABC):
         except OSError:  # the run removed it: the members it listed stay
             return
         if stamp != self._stamp_ns or time.monotonic() >= self._rescan_at:
-            self._rescan()
+            self._rescan(stamp)
 
-    def _rescan(self) -> None:
+    def _rescan(self, stamp_ns: int) -> None:
+        """List the folder, whose time stamp (``os.stat``) was ``stamp_ns``."""
+        self._stamp_ns = stamp_ns
         ports = []
         with contextlib.suppress(OSError):
-            self._stamp_ns = os.stat(self._folder).st_mtime_ns
             for entry in os.scandir(self._folder):
                 if entry.name.isdigit() and int(entry.name) != self.port:
                     ports.append(int(entry.name))
@@ -195,13 +197,13 @@ class UdpBus(can.BusABC):
             if len(data) < _HEADER.size:
                 continue  # not a member's frame: nothing on 127.0.0.1 sends us these
             can_id, dlc, flags = _HEADER.unpack_from(data)
-            stamp = time.time()
+            stamp = None
             for level, kind, value in ancillary:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
                     seconds, nanoseconds = _STAMP.unpack_from(value)
                     stamp = seconds + nanoseconds * 1e-9
             msg = can.Message(
-                timestamp=stamp,
+                timestamp=time.time() if stamp is None else stamp,
                 arbitration_id=can_id & _ID_MASK,
                 is_extended_id=bool(can_id & _EXTENDED),
                 is_remote_frame=bool(can_id & _REMOTE),
